@@ -1,0 +1,127 @@
+"""Metrics of a simulated teleoperation run (all in SI units)."""
+import numpy as np
+
+
+def _quad(d, K):
+    return 0.5 * (K * d * d).sum(axis=-1)
+
+
+def _cumtrapz(y, t):
+    return np.concatenate([[0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(t))])
+
+
+def _K(cfg, side, n):
+    return np.broadcast_to(np.asarray(cfg[side]["K"], float), (n,))
+
+
+def passivity_series(res):
+    """Stored energy V(t) [J] and port work W(t) = int sum_s f_s.v_s dt [J] on the servo samples.
+
+    V = sum over both sides of kinetic + coupling-spring 1/2|x - ybar|_K^2 + reservoir E.
+    The closed loop is passive iff V(t) - V(0) <= W(t) for all t.
+    """
+    sv, cfg = res.servo, res.config
+    n = cfg["dof"]
+    V = np.zeros(len(res.t))
+    P = np.zeros(len(res.t))
+    for s, side in enumerate(("master", "slave")):
+        V += sv["ke"][s] + _quad(sv["x"][s] - sv["ybar"][s], _K(cfg, side, n)) + sv["E"][s]
+        P += (sv["f"][s] * sv["v"][s]).sum(axis=1)
+    return V, _cumtrapz(P, res.t)
+
+
+def _phase_windows(cfg, kind):
+    out, t0 = [], 0.0
+    for p in cfg["operator"]["phases"]:
+        t1 = min(p["until"], cfg["duration"])
+        if p["kind"] == kind and t1 > t0:
+            out.append((t0, t1))
+        t0 = t1
+    if t0 < cfg["duration"] and cfg["operator"]["phases"][-1]["kind"] == kind and out:
+        out[-1] = (out[-1][0], cfg["duration"])
+    return out
+
+
+def force_reflection(res, *, v_tol=1e-3):
+    """Ratio f1/f2 in steady contact (slave on the wall, both nearly still, operator grasping).
+
+    Returns (ratio, expected -K1/K2 (axis 0), number of samples); ratio None without contact.
+    """
+    cfg, sv = res.config, res.servo
+    if not cfg["slave"]["wall"]["enabled"]:
+        return None, None, 0
+    a = cfg["slave"]["wall"]["axis"]
+    f1, f2 = sv["f"][0][:, a], sv["f"][1][:, a]
+    still = (np.abs(sv["v"][0]).max(axis=1) < v_tol) & (np.abs(sv["v"][1]).max(axis=1) < v_tol)
+    grasp = np.zeros(len(res.t), bool)
+    t0 = 0.0
+    for p in cfg["operator"]["phases"]:
+        if p["kind"] != "release":
+            grasp |= (res.t >= t0) & (res.t < p["until"])
+        t0 = p["until"]
+    m = still & grasp & (np.abs(f2) > 0.05)
+    K1 = np.broadcast_to(np.asarray(cfg["master"]["K"], float), (cfg["dof"],))[a]
+    K2 = np.broadcast_to(np.asarray(cfg["slave"]["K"], float), (cfg["dof"],))[a]
+    if m.sum() < 10:
+        return None, -K1 / K2, int(m.sum())
+    return float(np.mean(f1[m]) / np.mean(f2[m])), float(-K1 / K2), int(m.sum())
+
+
+def coordination(res, *, tail=2.0):
+    """|x1 - x2| [m] at the end of each phase in which the operator lets go, and averaged over its
+    last ``tail`` seconds: [(t_start, t_end, err_end, err_mean_tail)]."""
+    d = np.linalg.norm(res.servo["x"][0] - res.servo["x"][1], axis=1)
+    out = []
+    for t0, t1 in _phase_windows(res.config, "release"):
+        m = (res.t >= max(t0, t1 - tail)) & (res.t <= t1)
+        if m.any():
+            i = np.flatnonzero(m)[-1]
+            out.append(dict(t_start=t0, t_end=t1, error_end=float(d[i]), error_mean=float(d[m].mean())))
+    return out
+
+
+def compute_metrics(res):
+    """All the metrics of a run, as a JSON-ready dict."""
+    cfg = res.config
+    V, W = passivity_series(res)
+    ex = V - V[0] - W
+    m = {"passivity_margin": float(np.min(V[0] + W - V)),
+         "passivity_excess_max": float(np.max(ex)),
+         "stored_energy_max": float(np.max(V)),
+         "port_work_final": float(W[-1])}
+    for s, side in enumerate(("master", "slave")):
+        e = res.events[s]
+        D = float(np.sum(e["D"]))
+        used = e["Dmin_prev"]
+        m[f"events{s + 1}"] = int(len(e["t"]))
+        m[f"harvest_efficiency{s + 1}"] = float(np.sum(used) / D) if D > 0 else None
+        m[f"harvest_efficiency_range{s + 1}"] = float(np.sum(e["Dmin_range"]) / D) if D > 0 else None
+        m[f"harvest_efficiency_samples{s + 1}"] = float(np.sum(e["Dmin_samples"]) / D) if D > 0 else None
+        m[f"damping_dissipation{s + 1}"] = D
+        mod = np.abs(e["ybar"] - e["y"]).max(axis=1) > 1e-12 if len(e["t"]) else np.zeros(0, bool)
+        m[f"modulated_fraction{s + 1}"] = float(mod.mean()) if len(mod) else None
+        m[f"energy_sent{s + 1}"] = float(np.sum(e["dEx"]))
+        m[f"energy_received{s + 1}"] = float(np.sum(e["dEy"]))
+        m[f"energy_discarded{s + 1}"] = float(np.sum(e["dEd"]))
+        m[f"E_min{s + 1}"] = float(np.min(res.servo["E"][s]))
+        m[f"saturated_ticks{s + 1}"] = int(res.saturated_ticks[s])
+        tail = res.t >= res.t[-1] - 2.0
+        x = res.servo["x"][s][tail]
+        m[f"tail_peak_to_peak{s + 1}"] = float((x.max(axis=0) - x.min(axis=0)).max())
+        m[f"kinetic_energy_final{s + 1}"] = float(res.servo["ke"][s][-1])
+    # energy in flight: sent (dE_x produced) and not yet credited (dE_y) by the other side
+    tt = np.concatenate([res.events[0]["t"], res.events[1]["t"]])
+    flow = np.concatenate([res.events[0]["dEx"] - res.events[0]["dEy"], res.events[1]["dEx"] - res.events[1]["dEy"]])
+    order = np.argsort(tt, kind="stable")
+    flight = np.cumsum(flow[order]) if len(tt) else np.zeros(1)
+    m["energy_in_flight_max"] = float(np.max(flight, initial=0.0))
+    m["energy_in_flight_final"] = float(flight[-1]) if len(flight) else 0.0
+    ratio, expected, nsamp = force_reflection(res)
+    m["force_ratio"] = ratio
+    m["force_ratio_expected"] = expected
+    m["force_ratio_error"] = abs(ratio / expected - 1.0) if ratio is not None else None
+    m["force_ratio_samples"] = nsamp
+    m["coordination"] = coordination(res)
+    m["final_abs_x1_minus_x2"] = float(np.linalg.norm(res.servo["x"][0][-1] - res.servo["x"][1][-1]))
+    m["network"] = res.network
+    return m

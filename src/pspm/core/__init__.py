@@ -1,0 +1,32 @@
+"""The PSPM core: Algorithm 1 of the paper, pure and n-DOF.
+
+Everything here is a function of parameters, state and inputs (numpy arrays and floats) that
+returns or fills in the new state: no clock, no I/O, no globals.  The functions are compiled
+with numba (``cache=True``) so that the simulator's compiled loop and the real-time runtime
+call the very same code.  May import: numpy, numba.
+"""
+from pspm.core.pspm import (
+    DMIN_RANGE,
+    DMIN_SAMPLES,
+    dmin_range,
+    interval_reset,
+    interval_track,
+    modulate,
+    project,
+    project_closed_form,
+    project_rootfind,
+    spring_energy,
+)
+
+__all__ = [
+    "DMIN_RANGE",
+    "DMIN_SAMPLES",
+    "dmin_range",
+    "interval_reset",
+    "interval_track",
+    "modulate",
+    "project",
+    "project_closed_form",
+    "project_rootfind",
+    "spring_energy",
+]

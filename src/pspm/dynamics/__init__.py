@@ -1,0 +1,32 @@
+"""Robot dynamics (1) and the models of what the robots touch (operator, wall).
+
+``robots``: the n-DOF Cartesian point mass (1-DOF: a PHANTOM-like device) and the nonlinear
+2-link planar arm, M(x) xdd + C(x, xd) xd = tau + f.  ``interaction``: the human operator as an
+impedance tracking a scripted hand trajectory and the rigid unilateral wall.  Compiled with
+numba; may import numpy, numba and pspm.core only.
+"""
+from pspm.dynamics.interaction import (
+    PHASE_KINDS,
+    hand_reference,
+    operator_force,
+    wall_force,
+)
+from pspm.dynamics.robots import (
+    MODELS,
+    coriolis_matrix,
+    kinetic_energy,
+    mass_matrix,
+    step,
+)
+
+__all__ = [
+    "MODELS",
+    "PHASE_KINDS",
+    "coriolis_matrix",
+    "hand_reference",
+    "kinetic_energy",
+    "mass_matrix",
+    "operator_force",
+    "step",
+    "wall_force",
+]

@@ -1,0 +1,142 @@
+"""Packet channel model, deterministic from a seed, and the receiver's acceptance rule.
+
+Each side sends a packet every ``period`` [s] carrying (sequence number, send time, position,
+dE_x).  Every copy of a packet gets its own one-way delay [s] from a distribution in ``DELAYS``
+and is lost with probability ``loss``; with probability ``duplicate`` a packet is sent twice.
+The receiver (``classify``) accepts a packet only if it is newer than the newest accepted one
+(the paper's dropping of time-swapped packets) and credits the dE of every distinct packet
+exactly once, duplicates included.
+"""
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+
+ACCEPT, STALE, DUPLICATE = 0, 1, 2
+
+
+def _uniform(rng, n, spec):
+    return rng.uniform(spec["min"], spec["max"], n)
+
+
+def _constant(rng, n, spec):
+    return np.full(n, float(spec["min"]))
+
+
+def _trace(rng, n, spec, column=0):
+    d = spec["_trace"]
+    col = d[:, min(column, d.shape[1] - 1)]
+    return col[np.arange(n) % len(col)]
+
+
+#: one-way delay distributions by TOML name: f(rng, n, spec) -> delays [s], shape (n,)
+DELAYS = {"uniform": _uniform, "constant": _constant, "trace": _trace}
+
+
+def read_trace(path):
+    """Read a delay trace: one delay [s] per line, or two comma-separated columns
+    (master->slave, slave->master); ``#`` starts a comment.  Used cyclically per packet."""
+    rows = []
+    for line in Path(path).read_text().splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            rows.append([float(v) for v in line.replace(",", " ").split()])
+    if not rows or len({len(r) for r in rows}) != 1 or len(rows[0]) > 2:
+        raise ValueError(f"network.delay.file {path}: expected 1 or 2 numeric columns of delays [s]")
+    d = np.asarray(rows, float)
+    if not np.all(np.isfinite(d)) or np.any(d < 0):
+        raise ValueError(f"network.delay.file {path}: delays must be finite and >= 0 s")
+    return d
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """Arrivals of one direction, in arrival order.
+
+    Attributes
+    ----------
+    n_sent : int
+        Packets sent (sequence numbers 0 .. n_sent - 1, sent at seq * period).
+    tick : ndarray of int64, shape (m,)
+        Receiver servo tick of each arriving copy (first tick at or after arrival).
+    seq : ndarray of int64, shape (m,)
+        Sequence number of each arriving copy.
+    delay : ndarray, shape (m,)
+        One-way delay of each arriving copy [s].
+    n_lost : int
+        Copies lost.
+    """
+
+    n_sent: int
+    tick: np.ndarray
+    seq: np.ndarray
+    delay: np.ndarray
+    n_lost: int
+
+
+def make_schedule(rng, *, n_sent, period, Ts, n_ticks, delay_spec, loss, duplicate, direction=0):
+    """Draw the arrivals of one direction.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        Source of randomness (the run is reproducible from the seed).
+    n_sent : int
+        Number of packets sent, at times seq * period [s].
+    period, Ts : float
+        Packet period and servo period [s]; period is a multiple of Ts.
+    n_ticks : int
+        Servo ticks of the run; copies arriving later are never received.
+    delay_spec : dict
+        ``network.delay`` config (kind, min, max, and ``_trace`` for kind = "trace").
+    loss, duplicate : float
+        Probability that a copy is lost, and that a packet is sent twice.
+    direction : int
+        0 master->slave, 1 slave->master (the trace column).
+    """
+    kind = delay_spec["kind"]
+    seq = np.arange(n_sent, dtype=np.int64)
+    dup = rng.random(n_sent) < duplicate
+    seqs = np.concatenate([seq, seq[dup]])
+    draw = DELAYS[kind]
+    if kind == "trace":
+        delays = np.concatenate([draw(rng, n_sent, delay_spec, direction),
+                                 draw(rng, n_sent, delay_spec, direction)[dup]])
+    else:
+        delays = draw(rng, len(seqs), delay_spec)
+    lost = rng.random(len(seqs)) < loss
+    send_tick = np.rint(seqs * period / Ts).astype(np.int64)
+    arrive = seqs * period + delays
+    # first servo tick at or after the arrival, never the send tick itself (>= 1 tick latency)
+    tick = np.maximum(np.ceil(arrive / Ts - 1e-9).astype(np.int64), send_tick + 1)
+    keep = ~lost & (tick < n_ticks)
+    order = np.lexsort((np.arange(len(seqs))[keep], arrive[keep], tick[keep]))
+    return Schedule(n_sent=int(n_sent), tick=tick[keep][order], seq=seqs[keep][order],
+                    delay=delays[keep][order], n_lost=int(lost.sum()))
+
+
+@njit(cache=True)
+def classify(seq, newest, seen):
+    """Receiver rule for one arriving copy.
+
+    Parameters
+    ----------
+    seq : int
+        Its sequence number.
+    newest : int
+        Newest accepted sequence number so far (-1 if none).
+    seen : bool
+        Whether a copy of this sequence number arrived before.
+
+    Returns
+    -------
+    int
+        ``DUPLICATE`` (ignore entirely), ``ACCEPT`` (new position, credit dE) or ``STALE``
+        (older than the newest accepted: drop the position, credit dE).
+    """
+    if seen:
+        return DUPLICATE
+    if seq > newest:
+        return ACCEPT
+    return STALE

@@ -1,0 +1,94 @@
+"""Run figures: positions with y and ybar, forces, reservoir energies (Figs. 2-5 of the paper)."""
+import numpy as np
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _axes_of(res):
+    n = res.config["dof"]
+    return range(min(n, 3))
+
+
+def _suffix(j, res):
+    return "" if res.config["dof"] == 1 else f"[{j}]"
+
+
+def _unit(res, side):
+    return "rad" if res.config[side]["model"] == "arm2" else "mm"
+
+
+def plot_positions(res, ax=None):
+    """x1, x2 and the set-positions y, ybar of both sides [mm] (joint space: [rad])."""
+    ax = ax or _plt().gca()
+    scale = 1.0 if _unit(res, "master") == "rad" else 1e3
+    t = res.t
+    for j in _axes_of(res):
+        sj = _suffix(j, res)
+        ax.plot(t, scale * res.servo["x"][0][:, j], "b-", lw=1.2, label=f"$x_1${sj}" if j == 0 else None)
+        ax.plot(t, scale * res.servo["x"][1][:, j], "r-", lw=1.2, label=f"$x_2${sj}" if j == 0 else None)
+        for s, c in ((0, "c"), (1, "m")):
+            e = res.events[s]
+            if len(e["t"]):
+                ax.step(e["t"], scale * e["y"][:, j], c, where="post", lw=0.5, alpha=0.5,
+                        label=f"$y_{s + 1}$" if j == 0 else None)
+                ax.step(e["t"], scale * e["ybar"][:, j], c + "--", where="post", lw=0.8,
+                        label=r"$\bar y_{%d}$" % (s + 1) if j == 0 else None)
+    w = res.config["slave"]["wall"]
+    if w["enabled"]:
+        ax.axhline(scale * w["position"], color="k", lw=0.8, ls=":", label="wall")
+    ax.set_ylabel(f"position [{_unit(res, 'master')}]")
+    ax.legend(loc="upper right", fontsize=7, ncol=4)
+    ax.grid(alpha=0.3)
+    return ax
+
+
+def plot_forces(res, ax=None):
+    """External forces on master (operator) and slave (environment) [N]."""
+    ax = ax or _plt().gca()
+    for j in _axes_of(res):
+        sj = _suffix(j, res)
+        ax.plot(res.t, res.servo["f"][0][:, j], "b-", lw=0.8, label=f"$f_1${sj}")
+        ax.plot(res.t, res.servo["f"][1][:, j], "r-", lw=0.8, label=f"$f_2${sj}")
+    K1, K2 = (np.broadcast_to(np.asarray(res.config[s]["K"], float), (res.config["dof"],))[0]
+              for s in ("master", "slave"))
+    ax.plot(res.t, -(K1 / K2) * res.servo["f"][1][:, 0], "k:", lw=0.8, label=r"$-K_1K_2^{-1}f_2$")
+    ax.set_ylabel("force [N]" if res.config["master"]["model"] == "point" else "torque [N m]")
+    ax.legend(loc="upper right", fontsize=7, ncol=3)
+    ax.grid(alpha=0.3)
+    return ax
+
+
+def plot_energies(res, ax=None):
+    """Reservoir energies E1, E2 [J] with the ceilings."""
+    ax = ax or _plt().gca()
+    ax.plot(res.t, res.servo["E"][0], "b-", lw=1, label="$E_1$")
+    ax.plot(res.t, res.servo["E"][1], "r-", lw=1, label="$E_2$")
+    for s, c in (("master", "b"), ("slave", "r")):
+        ax.axhline(res.config[s]["Ebar"], color=c, lw=0.6, ls=":")
+    ax.set_ylabel("reservoir [J]")
+    ax.set_xlabel("time [s]")
+    ax.legend(loc="upper right", fontsize=7)
+    ax.grid(alpha=0.3)
+    return ax
+
+
+def plot_run(res, path, *, title=None):
+    """Write the three-panel figure of a run to ``path`` (PNG)."""
+    plt = _plt()
+    fig, axs = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
+    plot_positions(res, axs[0])
+    plot_forces(res, axs[1])
+    plot_energies(res, axs[2])
+    c = res.config
+    axs[0].set_title(title or f"{c['name']}: {c['description']}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,337 @@
+"""Scenario configs: defaults, TOML loading, ``--set`` overrides and validation.
+
+A config is a nested dict with the keys of ``SCHEMA`` (dotted names).  ``resolve`` merges, in
+order, the defaults, a scenario TOML file (shipped in this package and found by name, or a
+path) and ``KEY=VALUE`` overrides, then validates every key: unknown keys, wrong types,
+out-of-range values and inconsistent ones raise ``ConfigError`` with a one-line message that
+names the key and what is allowed.
+"""
+import copy
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+from pspm.dynamics.interaction import PHASE_KINDS
+from pspm.dynamics.robots import MODELS
+from pspm.network.channel import DELAYS
+
+DMIN_MODES = ("range", "samples")
+MODES = ("teleop",)
+
+
+class ConfigError(ValueError):
+    """A bad scenario or override; the message is one line naming the key."""
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One config key: its kind, default, bounds and meaning (with units)."""
+
+    kind: str            # float, int, bool, str, choice, axes (float or per-axis list), phases
+    default: object
+    doc: str
+    lo: float | None = None        # inclusive lower bound
+    gt: float | None = None        # exclusive lower bound
+    hi: float | None = None        # inclusive upper bound
+    choices: tuple = ()
+
+
+def _side(name):
+    return {
+        f"{name}.model": Spec("choice", "point", "robot model", choices=tuple(MODELS)),
+        f"{name}.mass": Spec("axes", 0.5, "point-mass inertia per axis [kg] (model point)", gt=0),
+        f"{name}.link_mass": Spec("axes", [1.0, 1.0], "link masses m1, m2 [kg] (model arm2)", gt=0),
+        f"{name}.link_length": Spec("axes", [0.3, 0.3], "link lengths l1, l2 [m] (model arm2)", gt=0),
+        f"{name}.friction": Spec("axes", 0.0, "internal viscous friction per axis [N s/m]", lo=0),
+        f"{name}.force_limit": Spec("float", 1000.0, "actuator saturation |tau_i| [N] (arm: [N m])", gt=0),
+        f"{name}.K": Spec("axes", 100.0, "spring gain of control (2) per axis [N/m]", gt=0),
+        f"{name}.B": Spec("axes", 5.0, "damping gain of control (2) per axis [N s/m]", gt=0),
+        f"{name}.E0": Spec("float", 0.015, "initial reservoir energy E(0) [J]", lo=0),
+        f"{name}.Ebar": Spec("float", 0.03, "reservoir ceiling Ebar [J]", gt=0),
+        f"{name}.x0": Spec("axes", 0.0, "initial position per axis [m] (arm: [rad])"),
+        f"{name}.wall.enabled": Spec("bool", False, "rigid wall on this side"),
+        f"{name}.wall.axis": Spec("int", 0, "coordinate the wall acts on", lo=0),
+        f"{name}.wall.side": Spec("int", 1, "+1: wall blocks x > position; -1: blocks x < position",
+                                  choices=(1, -1)),
+        f"{name}.wall.position": Spec("float", 0.0, "wall position [m]"),
+        f"{name}.wall.stiffness": Spec("float", 2.0e4, "wall stiffness [N/m]", gt=0),
+        f"{name}.wall.damping": Spec("float", 20.0, "wall damping [N s/m]", lo=0),
+    }
+
+
+SCHEMA = {
+    "name": Spec("str", "", "scenario name"),
+    "description": Spec("str", "", "what the scenario shows"),
+    "mode": Spec("choice", "teleop", "kind of run", choices=MODES),
+    "dof": Spec("int", 1, "degrees of freedom n", lo=1, hi=16),
+    "duration": Spec("float", 10.0, "simulated time [s]", gt=0, hi=1.0e5),
+    "servo_rate": Spec("float", 1000.0, "servo (control) rate [Hz]", gt=0, hi=1.0e6),
+    "physics_substeps": Spec("int", 10, "plant integration substeps per servo tick", lo=1, hi=1000),
+    "seed": Spec("int", 0, "seed of the network's randomness", lo=0),
+    **_side("master"),
+    **_side("slave"),
+    "operator.K": Spec("axes", 500.0, "operator hand stiffness per axis [N/m]", lo=0),
+    "operator.B": Spec("axes", 10.0, "operator hand damping per axis [N s/m]", lo=0),
+    "operator.phases": Spec("phases", [{"until": 1.0e9, "kind": "release"}],
+                            "operator script: list of {until [s], kind, target [m], amp [m], freq [Hz]}"),
+    "pspm.enabled": Spec("bool", True, "modulate set-positions (false: plain delayed PD coupling)"),
+    "pspm.iir": Spec("bool", False, "IIR-interpolate accepted set-positions, an event every period"),
+    "pspm.iir_cutoff": Spec("float", 2.0, "IIR cutoff frequency [Hz]", gt=0),
+    "pspm.dmin": Spec("choice", "range", "D_min estimate: eq. (5) 'range' or servo 'samples'",
+                      choices=DMIN_MODES),
+    "pspm.echo": Spec("bool", True, "send back overflow caused by received energy (the paper)"),
+    "network.period": Spec("float", 0.005, "packet period of each side [s]", gt=0),
+    "network.loss": Spec("float", 0.0, "probability a packet copy is lost", lo=0, hi=1),
+    "network.duplicate": Spec("float", 0.0, "probability a packet is sent twice", lo=0, hi=1),
+    "network.delay.kind": Spec("choice", "uniform", "one-way delay distribution", choices=tuple(DELAYS)),
+    "network.delay.min": Spec("float", 0.1, "minimum one-way delay [s]", lo=0),
+    "network.delay.max": Spec("float", 0.7, "maximum one-way delay [s]", lo=0),
+    "network.delay.file": Spec("str", "", "delay trace (kind = trace): 1 or 2 columns [s]"),
+}
+
+PHASE_KEYS = {"until", "kind", "target", "amp", "freq"}
+
+
+def _set(cfg, key, value):
+    parts = key.split(".")
+    for p in parts[:-1]:
+        cfg = cfg.setdefault(p, {})
+    cfg[parts[-1]] = value
+
+
+def get(cfg, key, default=None):
+    """cfg['a']['b'] for key 'a.b'."""
+    for p in key.split("."):
+        if not isinstance(cfg, dict) or p not in cfg:
+            return default
+        cfg = cfg[p]
+    return cfg
+
+
+def _flatten(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def scenario_names():
+    """Names of the scenarios shipped with pspm, sorted."""
+    return sorted(p.name[:-5] for p in resources.files("pspm.scenarios").iterdir() if p.name.endswith(".toml"))
+
+
+def scenario_path(name_or_path):
+    """Path of a shipped scenario by name, or of a TOML file."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise ConfigError(f"scenario file {name_or_path!r} does not exist")
+        return p
+    res = resources.files("pspm.scenarios") / f"{name_or_path}.toml"
+    if not res.is_file():
+        raise ConfigError(f"unknown scenario {name_or_path!r}; known: {', '.join(scenario_names())}")
+    return Path(str(res))
+
+
+def parse_override(item):
+    """'a.b=VALUE' -> ('a.b', value); VALUE is a TOML value (bare words are taken as strings)."""
+    if "=" not in item:
+        raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. network.delay.max=1.5")
+    key, text = (s.strip() for s in item.split("=", 1))
+    try:
+        value = tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text
+    return key, value
+
+
+def _check_number(key, spec, v):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ConfigError(f"{key}: expected a number, got {v!r}")
+    if not math.isfinite(v):
+        raise ConfigError(f"{key}: must be finite, got {v!r}")
+    if spec.lo is not None and v < spec.lo:
+        raise ConfigError(f"{key}: must be >= {spec.lo:g}, got {v!r}")
+    if spec.gt is not None and v <= spec.gt:
+        raise ConfigError(f"{key}: must be > {spec.gt:g}, got {v!r}")
+    if spec.hi is not None and v > spec.hi:
+        raise ConfigError(f"{key}: must be <= {spec.hi:g}, got {v!r}")
+
+
+def _check(key, spec, v, dof):
+    k = spec.kind
+    if k == "float":
+        _check_number(key, spec, v)
+        return float(v)
+    if k == "int":
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(f"{key}: expected an integer, got {v!r}")
+        _check_number(key, spec, v)
+        if spec.choices and v not in spec.choices:
+            raise ConfigError(f"{key}: must be one of {', '.join(map(str, spec.choices))}, got {v!r}")
+        return v
+    if k == "bool":
+        if not isinstance(v, bool):
+            raise ConfigError(f"{key}: expected true or false, got {v!r}")
+        return v
+    if k == "str":
+        if not isinstance(v, str):
+            raise ConfigError(f"{key}: expected a string, got {v!r}")
+        return v
+    if k == "choice":
+        if v not in spec.choices:
+            raise ConfigError(f"{key}: must be one of {', '.join(map(repr, spec.choices))}, got {v!r}")
+        return v
+    if k == "axes":
+        n = 2 if key.endswith(("link_mass", "link_length")) else dof
+        if isinstance(v, list):
+            if len(v) != n:
+                raise ConfigError(f"{key}: expected a number or a list of {n} numbers, got {len(v)} values")
+            for e in v:
+                _check_number(key, spec, e)
+            return [float(e) for e in v]
+        _check_number(key, spec, v)
+        return float(v)
+    if k == "phases":
+        return _check_phases(key, v, dof)
+    raise AssertionError(k)
+
+
+def _check_phases(key, v, dof):
+    if not isinstance(v, list) or not v or not all(isinstance(p, dict) for p in v):
+        raise ConfigError(f"{key}: expected a non-empty list of tables {{until, kind, ...}}")
+    out, last = [], 0.0
+    for i, p in enumerate(v):
+        where = f"{key}[{i}]"
+        bad = set(p) - PHASE_KEYS
+        if bad:
+            raise ConfigError(f"{where}: unknown key {sorted(bad)[0]!r}; allowed: {', '.join(sorted(PHASE_KEYS))}")
+        if "until" not in p or "kind" not in p:
+            raise ConfigError(f"{where}: needs 'until' [s] and 'kind'")
+        until = _check(f"{where}.until", Spec("float", 0, "", gt=last), p["until"], dof)
+        kind = _check(f"{where}.kind", Spec("choice", "", "", choices=tuple(PHASE_KINDS)), p["kind"], dof)
+        q = {"until": until, "kind": kind}
+        if kind == "move" and "target" not in p:
+            raise ConfigError(f"{where}: a 'move' phase needs 'target' [m]")
+        if kind == "shake" and ("amp" not in p or "freq" not in p):
+            raise ConfigError(f"{where}: a 'shake' phase needs 'amp' [m] and 'freq' [Hz]")
+        if "target" in p:
+            q["target"] = _check(f"{where}.target", Spec("axes", 0, ""), p["target"], dof)
+        if "amp" in p:
+            q["amp"] = _check(f"{where}.amp", Spec("axes", 0, ""), p["amp"], dof)
+        if "freq" in p:
+            q["freq"] = _check(f"{where}.freq", Spec("float", 0, "", lo=0), p["freq"], dof)
+        out.append(q)
+        last = until
+    return out
+
+
+def defaults():
+    """The default config (nested dict)."""
+    cfg = {}
+    for key, spec in SCHEMA.items():
+        _set(cfg, key, copy.deepcopy(spec.default))
+    return cfg
+
+
+def validate(raw, base_dir=None):
+    """Check a merged config (defaults + scenario + overrides) and return the resolved one."""
+    flat = _flatten(raw)
+    for key in flat:
+        if key not in SCHEMA:
+            near = [k for k in SCHEMA if k.rsplit(".", 1)[-1] == key.rsplit(".", 1)[-1]]
+            hint = f"; did you mean {near[0]!r}?" if near else ""
+            raise ConfigError(f"unknown config key {key!r}{hint}")
+    dof = flat.get("dof", 1)
+    dof = _check("dof", SCHEMA["dof"], dof, 1)
+    out = {}
+    for key, spec in SCHEMA.items():
+        _set(out, key, _check(key, spec, flat[key], dof))
+    for side in ("master", "slave"):
+        s = out[side]
+        if s["E0"] > s["Ebar"]:
+            raise ConfigError(f"{side}.E0: must be <= {side}.Ebar ({s['Ebar']:g} J), got {s['E0']:g}")
+        if s["model"] == "arm2":
+            if dof != 2:
+                raise ConfigError(f"{side}.model: 'arm2' needs dof = 2, got dof = {dof}")
+            del s["mass"]
+        else:
+            del s["link_mass"], s["link_length"]
+        if s["wall"]["axis"] >= dof:
+            raise ConfigError(f"{side}.wall.axis: must be < dof = {dof}, got {s['wall']['axis']}")
+    net = out["network"]
+    if net["delay"]["max"] < net["delay"]["min"]:
+        raise ConfigError(f"network.delay.max: must be >= network.delay.min ({net['delay']['min']:g} s), "
+                          f"got {net['delay']['max']:g}")
+    Ts = 1.0 / out["servo_rate"]
+    ratio = net["period"] / Ts
+    if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+        raise ConfigError(f"network.period: must be a whole number of servo periods ({Ts:g} s), "
+                          f"got {net['period']:g}")
+    if net["delay"]["kind"] == "trace":
+        f = net["delay"]["file"]
+        if not f:
+            raise ConfigError("network.delay.file: required when network.delay.kind = 'trace'")
+        p = Path(f)
+        if not p.is_absolute() and base_dir is not None and not p.exists():
+            p = Path(base_dir) / p
+        if not p.is_file():
+            raise ConfigError(f"network.delay.file: no such file {f!r}")
+        net["delay"]["file"] = str(p.resolve())
+    return out
+
+
+def _merge(dst, src, given=None, prefix=""):
+    for k, v in src.items():
+        if isinstance(v, dict) and isinstance(dst.get(k), dict):
+            _merge(dst[k], v, given, f"{prefix}{k}.")
+        else:
+            dst[k] = copy.deepcopy(v)
+        if given is not None and not isinstance(v, dict):
+            given.add(f"{prefix}{k}")
+
+
+def resolve(name_or_path, overrides=(), seed=None):
+    """Resolve a scenario by name or path with ``KEY=VALUE`` overrides (and an optional seed).
+
+    Returns
+    -------
+    dict
+        The fully resolved, validated config (nested keys as in ``SCHEMA``).
+    """
+    path = scenario_path(name_or_path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"scenario {str(path)!r}: invalid TOML: {exc}") from None
+    raw, given = defaults(), set()
+    _merge(raw, data, given)
+    for item in overrides:
+        key, value = parse_override(item) if isinstance(item, str) else item
+        if key not in SCHEMA:
+            validate({**raw, **_nest(key, value)})       # raises the unknown-key error
+        _set(raw, key, value)
+        given.add(key)
+    if seed is not None:
+        _set(raw, "seed", seed)
+    if not raw.get("name"):
+        raw["name"] = path.stem
+    # mass given explicitly for an arm is an error; the default is dropped silently
+    raw_given = {s: f"{s}.mass" in given for s in ("master", "slave")}
+    cfg = validate(raw, base_dir=path.parent)
+    for s in ("master", "slave"):
+        if raw_given[s] and cfg[s]["model"] == "arm2":
+            raise ConfigError(f"{s}.mass: not used by model 'arm2' (set {s}.link_mass)")
+    return cfg
+
+
+def _nest(key, value):
+    d = {}
+    _set(d, key, value)
+    return d

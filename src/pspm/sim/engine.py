@@ -1,0 +1,242 @@
+"""The compiled simulation loop of the bilateral teleoperator (Sec. III).
+
+One function, ``run_loop``, advances both sides tick by tick at the servo rate: sense, receive
+the packets that arrived (receiver rule of ``pspm.network``), run a PSPM event with the core's
+``modulate`` (one per accepted packet, or one per network period with the IIR), send a packet
+every network period, apply the control (2) with a zero-order hold, log, then integrate the
+plants over ``nsub`` physics substeps with the operator and the wall.  Plain arrays in, plain
+arrays out; ``pspm.sim.simulate`` builds them from a config.
+"""
+import numpy as np
+from numba import njit
+
+from pspm.core.pspm import DMIN_SAMPLES, dmin_range, interval_reset, interval_track, modulate
+from pspm.dynamics.interaction import hand_reference, operator_force, wall_force
+from pspm.dynamics.robots import kinetic_energy, step
+from pspm.network.channel import ACCEPT, DUPLICATE, classify
+from pspm.network.iir import iir_step
+
+# columns of the per-event float log
+EV_T, EV_EPREV, EV_DEY, EV_DMIN, EV_DP, EV_E, EV_DEX, EV_DED, EV_DR, EV_DS, EV_DTRUE = range(11)
+N_EVF = 11
+# per-axis event log blocks
+EVX_X, EVX_Y, EVX_YBP, EVX_YB = range(4)
+# per-direction counters
+ST_ARRIVED, ST_ACCEPTED, ST_STALE, ST_DUP, ST_FIRST, ST_LAST = range(6)
+
+
+@njit(cache=True)
+def _phase_advance(t, ph, ph_t1, ph_kind, ph_target, ph_amp, ph_freq, t0, start, x, xh, vh):
+    """Move the operator script to the phase containing t; returns (ph, t0)."""
+    while ph < ph_t1.shape[0] - 1 and t >= ph_t1[ph]:
+        # the new phase starts where the hand was at the end of the old one, or where the
+        # device is if the operator had let go
+        if ph_kind[ph] == 2:
+            start[:] = x
+        else:
+            hand_reference(ph_kind[ph], t0, ph_t1[ph], start, ph_target[ph], ph_amp[ph], ph_freq[ph],
+                           ph_t1[ph], xh, vh)
+            start[:] = xh
+        t0 = ph_t1[ph]
+        ph += 1
+    return ph, t0
+
+
+@njit(cache=True, inline="always")
+def _ext(s, i, grasp, op_side, Kh, Bh, xh, vh, w_on, w_axis, w_side, w_x, w_K, w_B, xi, vi):
+    """External force [N] on axis i of side s: the operator (if grasping) and the wall."""
+    f = 0.0
+    if s == op_side and grasp:
+        f += operator_force(Kh[i], Bh[i], xh[i], vh[i], xi, vi)
+    if w_on[s] and i == w_axis[s]:
+        f += wall_force(w_side[s], w_x[s], w_K[s], w_B[s], xi, vi)
+    return f
+
+
+@njit(cache=True)
+def run_loop(n_ticks, nsub, Ts, period_ticks, model, mp, fric, flim, K, B, x0,
+             enabled, iir, alpha, dmin_mode, echo, E0, Ebar,
+             op_side, Kh, Bh, ph_t1, ph_kind, ph_target, ph_amp, ph_freq,
+             w_on, w_axis, w_side, w_x, w_K, w_B,
+             n_sent, arr_tick, arr_seq, n_arr, log):
+    """Simulate the teleoperator for n_ticks servo ticks of Ts [s].
+
+    Sides are indexed 0 (master, side 1 of the paper) and 1 (slave, side 2).  ``arr_tick`` /
+    ``arr_seq`` (2, m) hold the arrivals of packets *sent by* each side, in arrival order.
+    With ``log`` False nothing per tick is stored (benchmarks).  Returns the logs, the packets
+    as sent, the per-direction counters and the saturation counts.
+    """
+    n = x0.shape[1]
+    N = n_ticks if log else 1
+    sx = np.zeros((2, N, n)); sv = np.zeros((2, N, n)); sf = np.zeros((2, N, n))
+    stau = np.zeros((2, N, n)); sy = np.zeros((2, N, n)); syb = np.zeros((2, N, n))
+    sE = np.zeros((2, N)); ske = np.zeros((2, N))
+    max_ev = n_ticks if log else 1
+    evf = np.zeros((2, max_ev, N_EVF)); evx = np.zeros((2, max_ev, 4, n))
+    n_ev = np.zeros(2, np.int64)
+    evsum = np.zeros((2, 3))                      # sums of D_min (range), D_min (samples), D
+    sent_x = np.zeros((2, n_sent.max() + 1, n)); sent_dE = np.zeros((2, n_sent.max() + 1))
+    seen = np.zeros((2, n_sent.max() + 1), np.bool_)
+    stats = np.zeros((2, 6), np.int64)            # by sending side; first/last accept tick
+    sat = np.zeros(2, np.int64)
+
+    x = x0.copy(); v = np.zeros((2, n)); x_prev = x0.copy()
+    ybar = x0.copy(); y = x0.copy(); z = x0.copy(); ylatest = x0.copy()
+    ynew = np.zeros(n)
+    E = E0.copy()
+    xmax = x0.copy(); xmin = x0.copy()
+    acc_s = np.zeros(2); d_true = np.zeros(2); t_prev = np.zeros(2)
+    pend_in = np.zeros(2); pend_out = np.zeros(2)
+    newest = -np.ones(2, np.int64); started = np.zeros(2, np.bool_); ptr = np.zeros(2, np.int64)
+    tau = np.zeros((2, n)); u = np.zeros(n); f = np.zeros(n)
+    Msc = np.zeros((n, n)); Csc = np.zeros((n, n)); xh = np.zeros(n); vh = np.zeros(n)
+    start = x0[op_side].copy(); ph = 0; t0 = 0.0; grasp = False
+    dt = Ts / nsub
+    k_ev = np.zeros(2, np.int64)
+
+    for it in range(n_ticks):
+        t = it * Ts
+        for s in range(2):
+            o = 1 - s
+            if it > 0:
+                acc_s[s] += interval_track(x[s], x_prev[s], B[s], Ts, xmax[s], xmin[s])
+            x_prev[s, :] = x[s]
+            # -- receive the packets sent by the other side that arrived by this tick
+            got = False
+            while ptr[o] < n_arr[o] and arr_tick[o, ptr[o]] <= it:
+                q = arr_seq[o, ptr[o]]
+                ptr[o] += 1
+                stats[o, ST_ARRIVED] += 1
+                c = classify(q, newest[s], seen[o, q])
+                if c == DUPLICATE:
+                    stats[o, ST_DUP] += 1
+                    continue
+                seen[o, q] = True
+                pend_in[s] += sent_dE[o, q]          # dE of every distinct packet, once
+                if c == ACCEPT:
+                    newest[s] = q
+                    got = True
+                else:
+                    stats[o, ST_STALE] += 1
+            if got:
+                if stats[o, ST_ACCEPTED] == 0:
+                    stats[o, ST_FIRST] = it
+                stats[o, ST_ACCEPTED] += 1
+                stats[o, ST_LAST] = it
+                ylatest[s, :] = sent_x[o, newest[s]]
+                if iir and not started[s]:
+                    z[s, :] = x0[s]
+                started[s] = True
+            # -- PSPM event at this tick?
+            event = False
+            if iir:
+                if started[s] and it % period_ticks == 0:
+                    iir_step(z[s], ylatest[s], alpha)
+                    ynew[:] = z[s]
+                    event = True
+            elif got:
+                ynew[:] = ylatest[s]
+                event = True
+            if event:
+                Dr = dmin_range(B[s], xmax[s], xmin[s], t - t_prev[s]) if it > 0 else 0.0
+                Ds = acc_s[s]
+                Dmin = Ds if dmin_mode == DMIN_SAMPLES else Dr
+                j = n_ev[s]
+                if log:
+                    evx[s, j, EVX_X] = x[s]; evx[s, j, EVX_Y] = ynew; evx[s, j, EVX_YBP] = ybar[s]
+                    evf[s, j, EV_T] = t; evf[s, j, EV_EPREV] = E[s]
+                E_prev = E[s]
+                if enabled:
+                    dEy = pend_in[s]
+                    Enew, dEx, dEd, dP = modulate(ynew, x[s], ybar[s], K[s], E_prev, dEy, Dmin, Ebar[s],
+                                                  echo, ybar[s])
+                else:
+                    dEy, Dmin, dEx, dEd, Enew, E_prev = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+                    Pp = 0.0
+                    for i in range(n):
+                        Pp += 0.5 * K[s, i] * (x[s, i] - ybar[s, i]) ** 2
+                    ybar[s, :] = ynew
+                    dP = -Pp
+                    for i in range(n):
+                        dP += 0.5 * K[s, i] * (x[s, i] - ybar[s, i]) ** 2
+                E[s] = Enew
+                pend_in[s] = 0.0
+                pend_out[s] += dEx
+                y[s, :] = ynew
+                evsum[s, 0] += Dr; evsum[s, 1] += Ds; evsum[s, 2] += d_true[s]
+                if log:
+                    evf[s, j, EV_DEY] = dEy; evf[s, j, EV_DMIN] = Dmin; evf[s, j, EV_DP] = dP
+                    evf[s, j, EV_E] = Enew; evf[s, j, EV_DEX] = dEx; evf[s, j, EV_DED] = dEd
+                    evf[s, j, EV_DR] = Dr; evf[s, j, EV_DS] = Ds; evf[s, j, EV_DTRUE] = d_true[s]
+                    evx[s, j, EVX_YB] = ybar[s]
+                    n_ev[s] = j + 1
+                k_ev[s] += 1
+                interval_reset(x[s], xmax[s], xmin[s])
+                acc_s[s] = 0.0; d_true[s] = 0.0; t_prev[s] = t
+            # -- send a packet every network period (it carries the pending dE_x once)
+            if it % period_ticks == 0:
+                q = it // period_ticks
+                if q < n_sent[s]:
+                    sent_x[s, q] = x[s]
+                    sent_dE[s, q] = pend_out[s]
+                    pend_out[s] = 0.0
+            # -- control (2), held until the next tick
+            for i in range(n):
+                tau[s, i] = -B[s, i] * v[s, i] - K[s, i] * (x[s, i] - ybar[s, i])
+            if s == op_side:
+                # the hand reference is sampled at the servo rate and held over the tick
+                ph, t0 = _phase_advance(t, ph, ph_t1, ph_kind, ph_target, ph_amp, ph_freq, t0, start,
+                                        x[s], xh, vh)
+                hand_reference(ph_kind[ph], t0, ph_t1[ph], start, ph_target[ph], ph_amp[ph], ph_freq[ph],
+                               t, xh, vh)
+                grasp = ph_kind[ph] != 2
+            if log:
+                for i in range(n):
+                    f[i] = _ext(s, i, grasp, op_side, Kh, Bh, xh, vh, w_on, w_axis, w_side, w_x, w_K, w_B,
+                                x[s, i], v[s, i])
+                sx[s, it] = x[s]; sv[s, it] = v[s]; sf[s, it] = f; stau[s, it] = tau[s]
+                sy[s, it] = y[s]; syb[s, it] = ybar[s]; sE[s, it] = E[s]
+                ske[s, it] = kinetic_energy(model[s], mp[s], x[s], v[s], Msc)
+        # -- plants over the tick, the control held (zero-order hold), saturated by the device
+        for s in range(2):
+            clipped = False
+            for i in range(n):
+                if tau[s, i] > flim[s]:
+                    tau[s, i] = flim[s]; clipped = True
+                elif tau[s, i] < -flim[s]:
+                    tau[s, i] = -flim[s]; clipped = True
+            if clipped:
+                sat[s] += 1
+        for s in range(2):
+            if model[s] == 0:        # point mass: per axis, scalars only (the hot path)
+                for i in range(n):
+                    xi, vi = x[s, i], v[s, i]
+                    Bi, inv_m, bi, ui = B[s, i], 1.0 / mp[s, i], fric[s, i], tau[s, i]
+                    hum = s == op_side and grasp
+                    kh, bh, xhi, vhi = (Kh[i], Bh[i], xh[i], vh[i]) if hum else (0.0, 0.0, 0.0, 0.0)
+                    wall = w_on[s] and i == w_axis[s]
+                    ws, wx, wk, wb = w_side[s], w_x[s], w_K[s], w_B[s]
+                    dd = 0.0
+                    for m in range(nsub):
+                        fi = kh * (xhi - xi) + bh * (vhi - vi)
+                        if wall:
+                            fi += wall_force(ws, wx, wk, wb, xi, vi)
+                        v_old = vi
+                        vi += dt * (ui + fi - bi * vi) * inv_m
+                        xi += dt * vi
+                        dd += v_old * v_old + vi * vi
+                    x[s, i], v[s, i] = xi, vi
+                    d_true[s] += 0.5 * Bi * dd * dt
+            else:
+                for m in range(nsub):
+                    for i in range(n):
+                        u[i] = tau[s, i] + _ext(s, i, grasp, op_side, Kh, Bh, xh, vh, w_on, w_axis, w_side,
+                                                w_x, w_K, w_B, x[s, i], v[s, i])
+                    dv = 0.0
+                    for i in range(n):
+                        dv += B[s, i] * v[s, i] * v[s, i]
+                    step(model[s], mp[s], fric[s], x[s], v[s], u, dt, Msc, Csc)
+                    for i in range(n):
+                        dv += B[s, i] * v[s, i] * v[s, i]
+                    d_true[s] += 0.5 * dv * dt
+    return (sx, sv, sf, stau, sy, syb, sE, ske, evf, evx, n_ev, evsum, sent_x, sent_dE, stats, sat, k_ev)

@@ -1,0 +1,82 @@
+"""The run-directory contract: summary.json, servo.csv, events.csv (and figure.png, written by
+the plotting module).  Files are written under a temporary name and renamed into place, so a
+reader never sees a half-written file."""
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+SERVO_AXES = ("x", "v", "f", "tau", "y", "ybar")
+EVENT_SCALARS = ("E_prev", "dEy", "Dmin_prev", "dP", "E", "dEx", "dEd")
+EVENT_AXES = ("x", "y", "ybar_prev", "ybar")
+EVENT_EXTRA = ("Dmin_range", "Dmin_samples", "D")
+FMT = "%.12g"
+
+
+def _axis_names(base, n):
+    return [base] if n == 1 else [f"{base}_{j}" for j in range(n)]
+
+
+def servo_table(res):
+    """(header, (N, c) array) of servo.csv."""
+    n = res.config["dof"]
+    cols, data = ["t"], [res.t[:, None]]
+    for s in range(2):
+        for c in SERVO_AXES:
+            cols += _axis_names(f"{c}{s + 1}", n)
+            data.append(res.servo[c][s])
+        for c in ("E", "ke"):
+            cols.append(f"{c}{s + 1}")
+            data.append(res.servo[c][s][:, None])
+    return cols, np.hstack(data)
+
+
+def events_table(res):
+    """(header, (m, c) array) of events.csv, rows in time order (side 1 first at equal times)."""
+    n = res.config["dof"]
+    cols = ["side", "k", "t", *EVENT_SCALARS]
+    for c in EVENT_AXES:
+        cols += _axis_names(c, n)
+    cols += list(EVENT_EXTRA)
+    blocks = []
+    for s in range(2):
+        e = res.events[s]
+        m = len(e["t"])
+        blocks.append(np.hstack([np.full((m, 1), s + 1.0), e["k"][:, None].astype(float), e["t"][:, None],
+                                 *[e[c][:, None] for c in EVENT_SCALARS], *[e[c] for c in EVENT_AXES],
+                                 *[e[c][:, None] for c in EVENT_EXTRA]]))
+    tab = np.vstack(blocks)
+    order = np.lexsort((tab[:, 0], tab[:, 2]))
+    return cols, tab[order]
+
+
+def _write_csv(path, cols, tab):
+    tmp = path.with_name(path.name + ".tmp")
+    fmt = [("%d" if c in ("side", "k") else FMT) for c in cols]
+    np.savetxt(tmp, tab, fmt=fmt, delimiter=",", header=",".join(cols), comments="")
+    os.replace(tmp, path)
+
+
+def write_json(path, obj):
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, allow_nan=False, default=_jsonable) + "\n")
+    os.replace(tmp, path)
+
+
+def _jsonable(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o))
+
+
+def write_run(res, outdir, metrics):
+    """Write summary.json, servo.csv and events.csv of a run into ``outdir`` (created)."""
+    out = Path(outdir)
+    out.mkdir(parents=True, exist_ok=True)
+    _write_csv(out / "servo.csv", *servo_table(res))
+    _write_csv(out / "events.csv", *events_table(res))
+    write_json(out / "summary.json", {"scenario": res.config["name"], "config": res.config, "metrics": metrics})

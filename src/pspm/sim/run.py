@@ -1,0 +1,171 @@
+"""Driver of the compiled loop: config -> arrays -> ``run_loop`` -> ``Result``."""
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pspm.core.pspm import DMIN_RANGE, DMIN_SAMPLES
+from pspm.dynamics.interaction import PHASE_KINDS
+from pspm.dynamics.robots import MODELS
+from pspm.network.channel import make_schedule, read_trace
+from pspm.network.iir import iir_alpha
+from pspm.sim import engine
+
+SIDES = ("master", "slave")
+
+
+@dataclass
+class Result:
+    """Outcome of one simulated run (arrays in SI units; side index 0 master, 1 slave).
+
+    Attributes
+    ----------
+    config : dict
+        The resolved config.
+    t : ndarray, shape (N,)
+        Servo tick times [s].
+    servo : dict of ndarray
+        ``x, v, f, tau, y, ybar`` shape (2, N, n) [m, m/s, N, N, m, m]; ``E, ke`` (2, N) [J].
+    events : list of dict
+        Per side: ``k`` (m,), ``t`` [s], ``E_prev, dEy, Dmin_prev, dP, E, dEx, dEd`` [J],
+        ``x, y, ybar_prev, ybar`` (m, n) [m], and ``Dmin_range, Dmin_samples, D`` [J] (both
+        estimates and the true damping dissipation of each previous interval).
+    network : dict
+        Per direction ``"1->2"``, ``"2->1"``: sent, arrived, accepted, stale, duplicates, lost,
+        accepted_fraction, mean_accepted_interval [s].
+    saturated_ticks : list of int
+        Servo ticks at which each side's actuator saturated.
+    sent_dE : ndarray, shape (2, n_sent)
+        dE_x carried by each packet sent [J].
+    """
+
+    config: dict
+    t: np.ndarray
+    servo: dict
+    events: list
+    network: dict
+    saturated_ticks: list
+    sent_dE: np.ndarray
+    dissipation_sums: np.ndarray = field(default=None)   # (2, 3): sum Dmin range, samples, D
+
+
+def _axes(v, n):
+    return np.broadcast_to(np.asarray(v, float), (n,)).copy()
+
+
+def _model_params(side, n):
+    model = MODELS[side["model"]]
+    mp = np.zeros(max(8, n))
+    if model == MODELS["point"]:
+        mp[:n] = _axes(side["mass"], n)
+    else:
+        m1, m2 = _axes(side["link_mass"], 2)
+        l1, l2 = _axes(side["link_length"], 2)
+        # uniform slender links: centre of mass at mid-length, I = m l^2 / 12
+        mp[:8] = (m1, m2, l1, l2, l1 / 2, l2 / 2, m1 * l1 ** 2 / 12, m2 * l2 ** 2 / 12)
+    return model, mp
+
+
+def _phases(op, n):
+    ph = op["phases"]
+    P = len(ph)
+    t1 = np.array([p["until"] for p in ph], float)
+    kind = np.array([PHASE_KINDS[p["kind"]] for p in ph], np.int64)
+    target, amp = np.zeros((P, n)), np.zeros((P, n))
+    freq = np.zeros(P)
+    for i, p in enumerate(ph):
+        target[i] = _axes(p.get("target", 0.0), n)
+        amp[i] = _axes(p.get("amp", 0.0), n)
+        freq[i] = p.get("freq", 0.0)
+    t1[-1] = np.inf            # the last phase lasts to the end of the run
+    return t1, kind, target, amp, freq
+
+
+def schedules(cfg, n_ticks, Ts):
+    """The packet arrivals of both directions, drawn from the config's seed."""
+    net = cfg["network"]
+    rng = np.random.default_rng(cfg["seed"])
+    spec = dict(net["delay"])
+    if spec["kind"] == "trace":
+        spec["_trace"] = read_trace(spec["file"])
+    period = net["period"]
+    n_sent = int(np.floor(cfg["duration"] / period - 1e-9)) + 1
+    return [make_schedule(rng, n_sent=n_sent, period=period, Ts=Ts, n_ticks=n_ticks, delay_spec=spec,
+                          loss=net["loss"], duplicate=net["duplicate"], direction=d) for d in (0, 1)]
+
+
+def prepare(cfg):
+    """Arguments of ``engine.run_loop`` for a resolved config (without ``log``)."""
+    n = cfg["dof"]
+    Ts = 1.0 / cfg["servo_rate"]
+    n_ticks = int(round(cfg["duration"] / Ts)) + 1
+    period_ticks = int(round(cfg["network"]["period"] / Ts))
+    sides = [cfg[s] for s in SIDES]
+    models = [_model_params(s, n) for s in sides]
+    model = np.array([m for m, _ in models], np.int64)
+    mp = np.stack([p for _, p in models])
+    fric = np.stack([_axes(s["friction"], n) for s in sides])
+    flim = np.array([s["force_limit"] for s in sides], float)
+    K = np.stack([_axes(s["K"], n) for s in sides])
+    B = np.stack([_axes(s["B"], n) for s in sides])
+    x0 = np.stack([_axes(s["x0"], n) for s in sides])
+    p = cfg["pspm"]
+    E0 = np.array([s["E0"] for s in sides]) if p["enabled"] else np.zeros(2)
+    Ebar = np.array([s["Ebar"] for s in sides])
+    alpha = iir_alpha(p["iir_cutoff"], cfg["network"]["period"])
+    dmin_mode = DMIN_SAMPLES if p["dmin"] == "samples" else DMIN_RANGE
+    op = cfg["operator"]
+    ph = _phases(op, n)
+    walls = [s["wall"] for s in sides]
+    w_on = np.array([w["enabled"] for w in walls], np.bool_)
+    w_axis = np.array([w["axis"] for w in walls], np.int64)
+    w_side = np.array([w["side"] for w in walls], float)
+    w_x = np.array([w["position"] for w in walls], float)
+    w_K = np.array([w["stiffness"] for w in walls], float)
+    w_B = np.array([w["damping"] for w in walls], float)
+    sch = schedules(cfg, n_ticks, Ts)
+    m = max(1, max(len(s.tick) for s in sch))
+    arr_tick = np.full((2, m), np.iinfo(np.int64).max, np.int64)
+    arr_seq = np.zeros((2, m), np.int64)
+    for d, s in enumerate(sch):
+        arr_tick[d, :len(s.tick)] = s.tick
+        arr_seq[d, :len(s.seq)] = s.seq
+    n_arr = np.array([len(s.tick) for s in sch], np.int64)
+    n_sent = np.array([s.n_sent for s in sch], np.int64)
+    args = (n_ticks, cfg["physics_substeps"], Ts, period_ticks, model, mp, fric, flim, K, B, x0,
+            p["enabled"], p["iir"], alpha, dmin_mode, p["echo"], E0, Ebar,
+            0, _axes(op["K"], n), _axes(op["B"], n), *ph,
+            w_on, w_axis, w_side, w_x, w_K, w_B, n_sent, arr_tick, arr_seq, n_arr)
+    return args, sch
+
+
+def simulate(cfg):
+    """Simulate a resolved teleoperation config and return its ``Result``."""
+    args, sch = prepare(cfg)
+    out = engine.run_loop(*args, True)
+    sx, sv, sf, stau, sy, syb, sE, ske, evf, evx, n_ev, evsum, sent_x, sent_dE, stats, sat, _ = out
+    n_ticks, Ts = args[0], args[2]
+    t = np.arange(n_ticks) * Ts
+    servo = dict(x=sx, v=sv, f=sf, tau=stau, y=sy, ybar=syb, E=sE, ke=ske)
+    events = []
+    for s in range(2):
+        m = int(n_ev[s])
+        F, X = evf[s, :m], evx[s, :m]
+        events.append(dict(
+            k=np.arange(1, m + 1), t=F[:, engine.EV_T], E_prev=F[:, engine.EV_EPREV], dEy=F[:, engine.EV_DEY],
+            Dmin_prev=F[:, engine.EV_DMIN], dP=F[:, engine.EV_DP], E=F[:, engine.EV_E],
+            dEx=F[:, engine.EV_DEX], dEd=F[:, engine.EV_DED], x=X[:, engine.EVX_X], y=X[:, engine.EVX_Y],
+            ybar_prev=X[:, engine.EVX_YBP], ybar=X[:, engine.EVX_YB], Dmin_range=F[:, engine.EV_DR],
+            Dmin_samples=F[:, engine.EV_DS], D=F[:, engine.EV_DTRUE]))
+    network = {}
+    for d, name in ((0, "1->2"), (1, "2->1")):
+        st = stats[d]
+        acc = int(st[engine.ST_ACCEPTED])
+        network[name] = dict(
+            sent=int(sch[d].n_sent), arrived=int(st[engine.ST_ARRIVED]), accepted=acc,
+            stale=int(st[engine.ST_STALE]), duplicates=int(st[engine.ST_DUP]), lost=int(sch[d].n_lost),
+            accepted_fraction=acc / max(1, sch[d].n_sent),
+            mean_accepted_interval=(float((st[engine.ST_LAST] - st[engine.ST_FIRST]) * Ts / (acc - 1))
+                                    if acc > 1 else None))
+    return Result(config=cfg, t=t, servo=servo, events=events, network=network,
+                  saturated_ticks=[int(q) for q in sat], sent_dE=sent_dE[:, :int(args[-4].max())],
+                  dissipation_sums=evsum)
