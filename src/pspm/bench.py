@@ -13,7 +13,7 @@ import time
 from pspm.scenarios import resolve
 from pspm.sim import engine, run
 
-BENCH_SCENARIOS = ("contact",)
+BENCH_SCENARIOS = ("contact", "haptic-push")
 
 _COLD = """
 import time

@@ -20,6 +20,9 @@ def _cmd_list(a):
 
 def _fmt_summary(m):
     lines = [f"  passivity margin       {m['passivity_margin']:.4g} J (>= 0: passive)"]
+    if "hybrid_passivity_margin" in m:
+        lines.append(f"  hybrid passivity (8)   min port work + V(0) = {m['hybrid_passivity_margin']:.4g} J (>= 0); "
+                     f"{m['ve_steps']} VE steps, mean T {1e3 * m['ve_T_mean']:.1f} ms")
     for s in (1, 2):
         eff = m[f"harvest_efficiency{s}"]
         lines.append(f"  side {s}: events {m[f'events{s}']}, modulated {100 * (m[f'modulated_fraction{s}'] or 0):.1f} %, "
@@ -96,7 +99,7 @@ def _parser():
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key with a TOML value, e.g. network.delay.max=1.5")
     r.add_argument("--no-plot", action="store_true", help="do not write figure.png")
-    q = sub.add_parser("reproduce", help="run every Section III scenario and write report.md")
+    q = sub.add_parser("reproduce", help="run every Section III and IV scenario and write report.md")
     q.add_argument("--out", required=True, help="output directory")
     q.add_argument("--seed", type=int, default=None, help="seed for every scenario")
     b = sub.add_parser("bench", help="real-time factor of the simulation core")
@@ -117,6 +120,9 @@ def main(argv=None):
     except KeyboardInterrupt:
         print("pspm: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:      # e.g. `pspm run ... | head`
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

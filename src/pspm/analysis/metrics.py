@@ -15,19 +15,33 @@ def _K(cfg, side, n):
 
 
 def passivity_series(res):
-    """Stored energy V(t) [J] and port work W(t) = int sum_s f_s.v_s dt [J] on the servo samples.
+    """Stored energy V(t) [J] and port work W(t) [J] on the servo samples.
 
-    V = sum over both sides of kinetic + coupling-spring 1/2|x - ybar|_K^2 + reservoir E.
-    The closed loop is passive iff V(t) - V(0) <= W(t) for all t.
+    V = sum over both sides of kinetic + coupling-spring 1/2|x - ybar|_K^2 + reservoir E, and
+    W = int sum_s f_s.v_s dt.  The closed loop is passive iff V(t) - V(0) <= W(t) for all t.
+    Haptic mode, the hybrid form (8): the proxy's energy is taken at its update times t_k (after
+    the event of step k) and held, and its port work is sum over the steps done of f_k vhat_k T_k.
     """
     sv, cfg = res.servo, res.config
     n = cfg["dof"]
     V = np.zeros(len(res.t))
     P = np.zeros(len(res.t))
-    for s, side in enumerate(("master", "slave")):
+    sides = (0,) if res.ve is not None else (0, 1)
+    for s in sides:
+        side = ("master", "slave")[s]
         V += sv["ke"][s] + _quad(sv["x"][s] - sv["ybar"][s], _K(cfg, side, n)) + sv["E"][s]
         P += (sv["f"][s] * sv["v"][s]).sum(axis=1)
-    return V, _cumtrapz(P, res.t)
+    W = _cumtrapz(P, res.t)
+    if res.ve is not None:
+        ve = res.ve
+        M2 = np.broadcast_to(np.asarray(cfg["slave"]["mass"], float), (n,))
+        V2 = 0.5 * (M2 * ve["v"] ** 2).sum(axis=1) + _quad(ve["x"] - ve["ybar"], _K(cfg, "slave", n)) + ve["E"]
+        vh = 0.5 * (ve["v"] + ve["v_next"])
+        W2 = np.concatenate([[0.0], np.cumsum((ve["f"] * vh).sum(axis=1) * ve["T"])])
+        k = np.maximum(np.searchsorted(ve["t"], res.t + 1e-9, side="right") - 1, 0)
+        V = V + V2[k]
+        W = W + W2[k]
+    return V, W
 
 
 def _phase_windows(cfg, kind):
@@ -89,6 +103,11 @@ def compute_metrics(res):
          "passivity_excess_max": float(np.max(ex)),
          "stored_energy_max": float(np.max(V)),
          "port_work_final": float(W[-1])}
+    if res.ve is not None:
+        # (8): int f1.v1 dt + sum f_k vhat_k T_k >= -d^2 with d^2 = V(0): margin min_t W + V(0)
+        m["hybrid_passivity_margin"] = float(np.min(W) + V[0])
+        m["ve_steps"] = int(len(res.ve["t"]))
+        m["ve_T_mean"] = float(np.mean(res.ve["T"]))
     for s, side in enumerate(("master", "slave")):
         e = res.events[s]
         D = float(np.sum(e["D"]))

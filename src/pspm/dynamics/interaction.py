@@ -13,8 +13,9 @@ import numpy as np
 from numba import njit
 
 #: hold: stay at the phase's start point; move: smooth (cosine) transfer from the start point to
-#: ``target`` over the phase; release: f = 0; shake: start point + amp sin(2 pi freq (t - t0)).
-PHASE_KINDS = {"hold": 0, "move": 1, "release": 2, "shake": 3}
+#: ``target`` over the phase; release: f = 0; shake: start point + amp sin(2 pi freq (t - t0));
+#: push: an open-loop force ``force`` [N] (an impulsive push when the phase is short).
+PHASE_KINDS = {"hold": 0, "move": 1, "release": 2, "shake": 3, "push": 4}
 
 
 @njit(cache=True)

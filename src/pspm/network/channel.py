@@ -75,7 +75,8 @@ class Schedule:
     n_lost: int
 
 
-def make_schedule(rng, *, n_sent, period, Ts, n_ticks, delay_spec, loss, duplicate, direction=0):
+def make_schedule(rng, *, n_sent, period, Ts, n_ticks, delay_spec, loss, duplicate, direction=0,
+                  send_times=None):
     """Draw the arrivals of one direction.
 
     Parameters
@@ -94,6 +95,9 @@ def make_schedule(rng, *, n_sent, period, Ts, n_ticks, delay_spec, loss, duplica
         Probability that a copy is lost, and that a packet is sent twice.
     direction : int
         0 master->slave, 1 slave->master (the trace column).
+    send_times : ndarray, shape (n_sent,), optional
+        Send time of each packet [s] (a virtual environment's update times); default
+        seq * period.
     """
     kind = delay_spec["kind"]
     seq = np.arange(n_sent, dtype=np.int64)
@@ -106,8 +110,9 @@ def make_schedule(rng, *, n_sent, period, Ts, n_ticks, delay_spec, loss, duplica
     else:
         delays = draw(rng, len(seqs), delay_spec)
     lost = rng.random(len(seqs)) < loss
-    send_tick = np.rint(seqs * period / Ts).astype(np.int64)
-    arrive = seqs * period + delays
+    sent_at = seqs * period if send_times is None else np.asarray(send_times, float)[seqs]
+    send_tick = np.ceil(sent_at / Ts - 1e-9).astype(np.int64)
+    arrive = sent_at + delays
     # first servo tick at or after the arrival, never the send tick itself (>= 1 tick latency)
     tick = np.maximum(np.ceil(arrive / Ts - 1e-9).astype(np.int64), send_tick + 1)
     keep = ~lost & (tick < n_ticks)

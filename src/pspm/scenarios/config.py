@@ -18,7 +18,8 @@ from pspm.dynamics.robots import MODELS
 from pspm.network.channel import DELAYS
 
 DMIN_MODES = ("range", "samples")
-MODES = ("teleop",)
+MODES = ("teleop", "haptic")
+VE_T_KINDS = ("uniform", "trace")
 
 
 class ConfigError(ValueError):
@@ -75,7 +76,7 @@ SCHEMA = {
     "operator.K": Spec("axes", 500.0, "operator hand stiffness per axis [N/m]", lo=0),
     "operator.B": Spec("axes", 10.0, "operator hand damping per axis [N s/m]", lo=0),
     "operator.phases": Spec("phases", [{"until": 1.0e9, "kind": "release"}],
-                            "operator script: list of {until [s], kind, target [m], amp [m], freq [Hz]}"),
+                            "operator script: list of {until [s], kind, target [m], amp [m], freq [Hz], force [N]}"),
     "pspm.enabled": Spec("bool", True, "modulate set-positions (false: plain delayed PD coupling)"),
     "pspm.iir": Spec("bool", False, "IIR-interpolate accepted set-positions, an event every period"),
     "pspm.iir_cutoff": Spec("float", 2.0, "IIR cutoff frequency [Hz]", gt=0),
@@ -89,9 +90,14 @@ SCHEMA = {
     "network.delay.min": Spec("float", 0.1, "minimum one-way delay [s]", lo=0),
     "network.delay.max": Spec("float", 0.7, "maximum one-way delay [s]", lo=0),
     "network.delay.file": Spec("str", "", "delay trace (kind = trace): 1 or 2 columns [s]"),
+    "ve.T_kind": Spec("choice", "uniform", "haptic: VE update intervals T_k, 'uniform' or 'trace'",
+                      choices=VE_T_KINDS),
+    "ve.T_min": Spec("float", 0.010, "haptic: shortest VE update interval [s]", gt=0),
+    "ve.T_max": Spec("float", 0.050, "haptic: longest VE update interval [s]", gt=0),
+    "ve.T_file": Spec("str", "", "haptic: trace of VE update intervals [s], one per line, cyclic"),
 }
 
-PHASE_KEYS = {"until", "kind", "target", "amp", "freq"}
+PHASE_KEYS = {"until", "kind", "target", "amp", "freq", "force"}
 
 
 def _set(cfg, key, value):
@@ -225,6 +231,10 @@ def _check_phases(key, v, dof):
             q["target"] = _check(f"{where}.target", Spec("axes", 0, ""), p["target"], dof)
         if "amp" in p:
             q["amp"] = _check(f"{where}.amp", Spec("axes", 0, ""), p["amp"], dof)
+        if kind == "push" and "force" not in p:
+            raise ConfigError(f"{where}: a 'push' phase needs 'force' [N]")
+        if "force" in p:
+            q["force"] = _check(f"{where}.force", Spec("axes", 0, ""), p["force"], dof)
         if "freq" in p:
             q["freq"] = _check(f"{where}.freq", Spec("float", 0, "", lo=0), p["freq"], dof)
         out.append(q)
@@ -275,16 +285,25 @@ def validate(raw, base_dir=None):
         raise ConfigError(f"network.period: must be a whole number of servo periods ({Ts:g} s), "
                           f"got {net['period']:g}")
     if net["delay"]["kind"] == "trace":
-        f = net["delay"]["file"]
-        if not f:
-            raise ConfigError("network.delay.file: required when network.delay.kind = 'trace'")
-        p = Path(f)
-        if not p.is_absolute() and base_dir is not None and not p.exists():
-            p = Path(base_dir) / p
-        if not p.is_file():
-            raise ConfigError(f"network.delay.file: no such file {f!r}")
-        net["delay"]["file"] = str(p.resolve())
+        net["delay"]["file"] = _trace_file("network.delay.file", net["delay"]["file"], base_dir,
+                                           "network.delay.kind = 'trace'")
+    ve = out["ve"]
+    if ve["T_max"] < ve["T_min"]:
+        raise ConfigError(f"ve.T_max: must be >= ve.T_min ({ve['T_min']:g} s), got {ve['T_max']:g}")
+    if ve["T_kind"] == "trace":
+        ve["T_file"] = _trace_file("ve.T_file", ve["T_file"], base_dir, "ve.T_kind = 'trace'")
     return out
+
+
+def _trace_file(key, f, base_dir, when):
+    if not f:
+        raise ConfigError(f"{key}: required when {when}")
+    p = Path(f)
+    if not p.is_absolute() and base_dir is not None and not p.exists():
+        p = Path(base_dir) / p
+    if not p.is_file():
+        raise ConfigError(f"{key}: no such file {f!r}")
+    return str(p.resolve())
 
 
 def _merge(dst, src, given=None, prefix=""):

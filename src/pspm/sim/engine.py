@@ -1,18 +1,23 @@
-"""The compiled simulation loop of the bilateral teleoperator (Sec. III).
+"""The compiled simulation loop: two PSPM peers over the channel model.
 
-One function, ``run_loop``, advances both sides tick by tick at the servo rate: sense, receive
-the packets that arrived (receiver rule of ``pspm.network``), run a PSPM event with the core's
-``modulate`` (one per accepted packet, or one per network period with the IIR), send a packet
-every network period, apply the control (2) with a zero-order hold, log, then integrate the
-plants over ``nsub`` physics substeps with the operator and the wall.  Plain arrays in, plain
-arrays out; ``pspm.sim.simulate`` builds them from a config.
+One function, ``run_loop``, advances both sides tick by tick at the servo rate.  A continuous
+side (the robots of Sec. III, the haptic device of Sec. IV): sense, receive the packets that
+arrived (receiver rule of ``pspm.network``), run a PSPM event with the core's ``modulate`` (one
+per accepted packet, or one per network period with the IIR), send a packet every network
+period, apply the control (2) with a zero-order hold, log, then integrate the plant over
+``nsub`` physics substeps with the operator and the wall.  In haptic mode side 2 is instead the
+virtual proxy of a slow, varying-rate virtual environment (Sec. IV): at each of its updates
+t_k it receives, runs a PSPM event (harvesting its exact discrete dissipation), sends one
+packet and takes one step of the passive integrator (7).  Plain arrays in, plain arrays out;
+``pspm.sim.run`` builds them from a config.
 """
 import numpy as np
 from numba import njit
 
-from pspm.core.pspm import DMIN_SAMPLES, dmin_range, interval_reset, interval_track, modulate
+from pspm.core.pspm import DMIN_SAMPLES, dmin_range, interval_reset, interval_track, modulate, spring_energy
 from pspm.dynamics.interaction import hand_reference, operator_force, wall_force
 from pspm.dynamics.robots import kinetic_energy, step
+from pspm.haptics.integrator import step_dissipation, ve_step
 from pspm.network.channel import ACCEPT, DUPLICATE, classify
 from pspm.network.iir import iir_step
 
@@ -23,6 +28,11 @@ N_EVF = 11
 EVX_X, EVX_Y, EVX_YBP, EVX_YB = range(4)
 # per-direction counters
 ST_ARRIVED, ST_ACCEPTED, ST_STALE, ST_DUP, ST_FIRST, ST_LAST = range(6)
+# per-step VE log: scalars and per-axis blocks
+VE_T, VE_DT, VE_E = range(3)
+VEX_X, VEX_V, VEX_XN, VEX_VN, VEX_F, VEX_YB = range(6)
+# operator phase kinds that leave the hand where the device is when they end (let go, push)
+RELEASE, PUSH = 2, 4
 
 
 @njit(cache=True)
@@ -30,8 +40,8 @@ def _phase_advance(t, ph, ph_t1, ph_kind, ph_target, ph_amp, ph_freq, t0, start,
     """Move the operator script to the phase containing t; returns (ph, t0)."""
     while ph < ph_t1.shape[0] - 1 and t >= ph_t1[ph]:
         # the new phase starts where the hand was at the end of the old one, or where the
-        # device is if the operator had let go
-        if ph_kind[ph] == 2:
+        # device is if the operator had let go (or only pushed)
+        if ph_kind[ph] == RELEASE or ph_kind[ph] == PUSH:
             start[:] = x
         else:
             hand_reference(ph_kind[ph], t0, ph_t1[ph], start, ph_target[ph], ph_amp[ph], ph_freq[ph],
@@ -43,28 +53,93 @@ def _phase_advance(t, ph, ph_t1, ph_kind, ph_target, ph_amp, ph_freq, t0, start,
 
 
 @njit(cache=True, inline="always")
-def _ext(s, i, grasp, op_side, Kh, Bh, xh, vh, w_on, w_axis, w_side, w_x, w_K, w_B, xi, vi):
-    """External force [N] on axis i of side s: the operator (if grasping) and the wall."""
+def _ext(s, i, grasp, push, op_side, Kh, Bh, xh, vh, w_on, w_axis, w_side, w_x, w_K, w_B, xi, vi):
+    """External force [N] on axis i of side s: the operator (impedance or push) and the wall."""
     f = 0.0
-    if s == op_side and grasp:
-        f += operator_force(Kh[i], Bh[i], xh[i], vh[i], xi, vi)
+    if s == op_side:
+        f += push[i]
+        if grasp:
+            f += operator_force(Kh[i], Bh[i], xh[i], vh[i], xi, vi)
     if w_on[s] and i == w_axis[s]:
         f += wall_force(w_side[s], w_x[s], w_K[s], w_B[s], xi, vi)
     return f
 
 
 @njit(cache=True)
+def _receive(s, limit, it, ptr, n_arr, arr_tick, arr_seq, newest, seen, stats, pend_in, sent_dE):
+    """Take the packets sent by the other side that arrived by tick ``limit``; True if one
+    newer than the newest accepted came (its position is the new y).  ``it`` is logged."""
+    o = 1 - s
+    got = False
+    while ptr[o] < n_arr[o] and arr_tick[o, ptr[o]] <= limit:
+        q = arr_seq[o, ptr[o]]
+        ptr[o] += 1
+        stats[o, ST_ARRIVED] += 1
+        c = classify(q, newest[s], seen[o, q])
+        if c == DUPLICATE:
+            stats[o, ST_DUP] += 1
+            continue
+        seen[o, q] = True
+        pend_in[s] += sent_dE[o, q]          # dE of every distinct packet, exactly once
+        if c == ACCEPT:
+            if got:                           # superseded within the same tick
+                stats[o, ST_STALE] += 1
+            newest[s] = q
+            got = True
+        else:
+            stats[o, ST_STALE] += 1
+    if got:
+        if stats[o, ST_ACCEPTED] == 0:
+            stats[o, ST_FIRST] = it
+        stats[o, ST_ACCEPTED] += 1
+        stats[o, ST_LAST] = it
+    return got
+
+
+@njit(cache=True)
+def _event(s, t, ynew, xs, Dmin, Dr, Ds, Dtrue, enabled, echo, K, Ebar, ybar, y, E, pend_in, pend_out,
+           log, evf, evx, n_ev, evsum):
+    """One PSPM event of side s at time t (Algorithm 1 through the core's ``modulate``), logged."""
+    n = xs.shape[0]
+    j = n_ev[s]
+    if log:
+        evx[s, j, EVX_X] = xs; evx[s, j, EVX_Y] = ynew; evx[s, j, EVX_YBP] = ybar[s]
+        evf[s, j, EV_T] = t; evf[s, j, EV_EPREV] = E[s]
+    if enabled:
+        dEy = pend_in[s]
+        Enew, dEx, dEd, dP = modulate(ynew, xs, ybar[s], K[s], E[s], dEy, Dmin, Ebar[s], echo, ybar[s])
+    else:                                      # plain coupling: ybar = y, no energy bookkeeping
+        dEy, Dmin, dEx, dEd, Enew = 0.0, 0.0, 0.0, 0.0, 0.0
+        Pp = spring_energy(xs, ybar[s], K[s])
+        ybar[s, :] = ynew
+        dP = spring_energy(xs, ybar[s], K[s]) - Pp
+    E[s] = Enew
+    pend_in[s] = 0.0
+    pend_out[s] += dEx
+    for i in range(n):
+        y[s, i] = ynew[i]
+    evsum[s, 0] += Dr; evsum[s, 1] += Ds; evsum[s, 2] += Dtrue
+    if log:
+        evf[s, j, EV_DEY] = dEy; evf[s, j, EV_DMIN] = Dmin; evf[s, j, EV_DP] = dP
+        evf[s, j, EV_E] = Enew; evf[s, j, EV_DEX] = dEx; evf[s, j, EV_DED] = dEd
+        evf[s, j, EV_DR] = Dr; evf[s, j, EV_DS] = Ds; evf[s, j, EV_DTRUE] = Dtrue
+        evx[s, j, EVX_YB] = ybar[s]
+        n_ev[s] = j + 1
+
+
+@njit(cache=True)
 def run_loop(n_ticks, nsub, Ts, period_ticks, model, mp, fric, flim, K, B, x0,
              enabled, iir, alpha, dmin_mode, echo, E0, Ebar,
-             op_side, Kh, Bh, ph_t1, ph_kind, ph_target, ph_amp, ph_freq,
+             op_side, Kh, Bh, ph_t1, ph_kind, ph_target, ph_amp, ph_freq, ph_force,
              w_on, w_axis, w_side, w_x, w_K, w_B,
-             n_sent, arr_tick, arr_seq, n_arr, log):
-    """Simulate the teleoperator for n_ticks servo ticks of Ts [s].
+             n_sent, arr_tick, arr_seq, n_arr, haptic, ve_t, ve_T, log):
+    """Simulate the two peers for n_ticks servo ticks of Ts [s].
 
-    Sides are indexed 0 (master, side 1 of the paper) and 1 (slave, side 2).  ``arr_tick`` /
-    ``arr_seq`` (2, m) hold the arrivals of packets *sent by* each side, in arrival order.
-    With ``log`` False nothing per tick is stored (benchmarks).  Returns the logs, the packets
-    as sent, the per-direction counters and the saturation counts.
+    Sides are indexed 0 (master / device, side 1 of the paper) and 1 (slave / virtual proxy,
+    side 2).  ``arr_tick`` / ``arr_seq`` (2, m) hold the arrivals of packets *sent by* each side,
+    in arrival order.  With ``haptic`` side 1 is the VE proxy (mass ``mp[1, :n]``), updated at
+    the times ``ve_t`` (K,) with steps ``ve_T`` (K,) [s]; packet k of side 1 is sent at ve_t[k].
+    With ``log`` False nothing per tick is stored (benchmarks).
     """
     n = x0.shape[1]
     N = n_ticks if log else 1
@@ -75,6 +150,9 @@ def run_loop(n_ticks, nsub, Ts, period_ticks, model, mp, fric, flim, K, B, x0,
     evf = np.zeros((2, max_ev, N_EVF)); evx = np.zeros((2, max_ev, 4, n))
     n_ev = np.zeros(2, np.int64)
     evsum = np.zeros((2, 3))                      # sums of D_min (range), D_min (samples), D
+    nK = ve_t.shape[0] if haptic else 0
+    vef = np.zeros((nK if log else 0, 3)); vex = np.zeros((nK if log else 0, 6, n))
+    n_ve = 0
     sent_x = np.zeros((2, n_sent.max() + 1, n)); sent_dE = np.zeros((2, n_sent.max() + 1))
     seen = np.zeros((2, n_sent.max() + 1), np.bool_)
     stats = np.zeros((2, 6), np.int64)            # by sending side; first/last accept tick
@@ -88,48 +166,75 @@ def run_loop(n_ticks, nsub, Ts, period_ticks, model, mp, fric, flim, K, B, x0,
     acc_s = np.zeros(2); d_true = np.zeros(2); t_prev = np.zeros(2)
     pend_in = np.zeros(2); pend_out = np.zeros(2)
     newest = -np.ones(2, np.int64); started = np.zeros(2, np.bool_); ptr = np.zeros(2, np.int64)
-    tau = np.zeros((2, n)); u = np.zeros(n); f = np.zeros(n)
+    tau = np.zeros((2, n)); u = np.zeros(n); f = np.zeros(n); push = np.zeros(n)
+    tau_cmd = np.zeros(n); x_start = np.zeros(n); sat_w = np.zeros(2)
     Msc = np.zeros((n, n)); Csc = np.zeros((n, n)); xh = np.zeros(n); vh = np.zeros(n)
     start = x0[op_side].copy(); ph = 0; t0 = 0.0; grasp = False
     dt = Ts / nsub
-    k_ev = np.zeros(2, np.int64)
+    # the virtual proxy: state at its latest update t_k (shown until t_{k+1}), and the next one
+    kv = 0
+    M2 = mp[1, :n].copy()
+    xn = x0[1].copy(); vn = np.zeros(n); fk = np.zeros(n); zero = np.zeros(n)
+    vw = w_on[1]
 
     for it in range(n_ticks):
         t = it * Ts
         for s in range(2):
-            o = 1 - s
+            if haptic and s == 1:
+                # -- VE updates due by this tick (T_k >= the servo period: at most one)
+                while kv < nK and ve_t[kv] <= t + 1e-12:
+                    tk = ve_t[kv]
+                    x[1, :] = xn; v[1, :] = vn
+                    lim = np.int64(np.floor(tk / Ts + 1e-9))
+                    if _receive(1, lim, it, ptr, n_arr, arr_tick, arr_seq, newest, seen, stats,
+                                pend_in, sent_dE):
+                        ylatest[1, :] = sent_x[0, newest[1]]
+                        started[1] = True
+                    if started[1]:
+                        # an event at every update: the VE's dissipation since the previous
+                        # event is known exactly (sum of B2 vhat^2 T), no estimate needed
+                        ynew[:] = ylatest[1]
+                        _event(1, tk, ynew, x[1], d_true[1], d_true[1], d_true[1], d_true[1], enabled, echo,
+                               K, Ebar, ybar, y, E, pend_in, pend_out, log, evf, evx, n_ev, evsum)
+                        d_true[1] = 0.0
+                    if kv < n_sent[1]:
+                        sent_x[1, kv] = x[1]
+                        sent_dE[1, kv] = pend_out[1]
+                        pend_out[1] = 0.0
+                    Tk = ve_T[kv]
+                    ve_step(M2, B[1], K[1], ybar[1], x[1], v[1], Tk, zero, w_axis[1], vw, w_side[1], w_x[1],
+                            w_K[1], w_B[1], xn, vn, fk)                     # eq. (7)
+                    d_true[1] += step_dissipation(B[1], v[1], vn, Tk)
+                    for i in range(n):
+                        tau[1, i] = -B[1, i] * 0.5 * (v[1, i] + vn[i]) - K[1, i] * (
+                            0.5 * (x[1, i] + xn[i]) - ybar[1, i])
+                    if log:
+                        vef[kv, VE_T] = tk; vef[kv, VE_DT] = Tk; vef[kv, VE_E] = E[1]
+                        vex[kv, VEX_X] = x[1]; vex[kv, VEX_V] = v[1]; vex[kv, VEX_XN] = xn
+                        vex[kv, VEX_VN] = vn; vex[kv, VEX_F] = fk; vex[kv, VEX_YB] = ybar[1]
+                        n_ve = kv + 1
+                    kv += 1
+                if log:
+                    sx[1, it] = x[1]; sv[1, it] = v[1]; sf[1, it] = fk; stau[1, it] = tau[1]
+                    sy[1, it] = y[1]; syb[1, it] = ybar[1]; sE[1, it] = E[1]
+                    ke = 0.0
+                    for i in range(n):
+                        ke += 0.5 * M2[i] * v[1, i] * v[1, i]
+                    ske[1, it] = ke
+                continue
             if it > 0:
                 acc_s[s] += interval_track(x[s], x_prev[s], B[s], Ts, xmax[s], xmin[s])
             x_prev[s, :] = x[s]
             # -- receive the packets sent by the other side that arrived by this tick
-            got = False
-            while ptr[o] < n_arr[o] and arr_tick[o, ptr[o]] <= it:
-                q = arr_seq[o, ptr[o]]
-                ptr[o] += 1
-                stats[o, ST_ARRIVED] += 1
-                c = classify(q, newest[s], seen[o, q])
-                if c == DUPLICATE:
-                    stats[o, ST_DUP] += 1
-                    continue
-                seen[o, q] = True
-                pend_in[s] += sent_dE[o, q]          # dE of every distinct packet, once
-                if c == ACCEPT:
-                    newest[s] = q
-                    got = True
-                else:
-                    stats[o, ST_STALE] += 1
+            got = _receive(s, it, it, ptr, n_arr, arr_tick, arr_seq, newest, seen, stats, pend_in, sent_dE)
             if got:
-                if stats[o, ST_ACCEPTED] == 0:
-                    stats[o, ST_FIRST] = it
-                stats[o, ST_ACCEPTED] += 1
-                stats[o, ST_LAST] = it
-                ylatest[s, :] = sent_x[o, newest[s]]
+                ylatest[s, :] = sent_x[1 - s, newest[s]]
                 if iir and not started[s]:
                     z[s, :] = x0[s]
                 started[s] = True
             # -- PSPM event at this tick?
             event = False
-            if iir:
+            if iir and not haptic:
                 if started[s] and it % period_ticks == 0:
                     iir_step(z[s], ylatest[s], alpha)
                     ynew[:] = z[s]
@@ -138,39 +243,12 @@ def run_loop(n_ticks, nsub, Ts, period_ticks, model, mp, fric, flim, K, B, x0,
                 ynew[:] = ylatest[s]
                 event = True
             if event:
-                Dr = dmin_range(B[s], xmax[s], xmin[s], t - t_prev[s]) if it > 0 else 0.0
+                Dr = dmin_range(B[s], xmax[s], xmin[s], t - t_prev[s]) if it > 0 else 0.0   # eq. (5)
                 Ds = acc_s[s]
-                Dmin = Ds if dmin_mode == DMIN_SAMPLES else Dr
-                j = n_ev[s]
-                if log:
-                    evx[s, j, EVX_X] = x[s]; evx[s, j, EVX_Y] = ynew; evx[s, j, EVX_YBP] = ybar[s]
-                    evf[s, j, EV_T] = t; evf[s, j, EV_EPREV] = E[s]
-                E_prev = E[s]
-                if enabled:
-                    dEy = pend_in[s]
-                    Enew, dEx, dEd, dP = modulate(ynew, x[s], ybar[s], K[s], E_prev, dEy, Dmin, Ebar[s],
-                                                  echo, ybar[s])
-                else:
-                    dEy, Dmin, dEx, dEd, Enew, E_prev = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-                    Pp = 0.0
-                    for i in range(n):
-                        Pp += 0.5 * K[s, i] * (x[s, i] - ybar[s, i]) ** 2
-                    ybar[s, :] = ynew
-                    dP = -Pp
-                    for i in range(n):
-                        dP += 0.5 * K[s, i] * (x[s, i] - ybar[s, i]) ** 2
-                E[s] = Enew
-                pend_in[s] = 0.0
-                pend_out[s] += dEx
-                y[s, :] = ynew
-                evsum[s, 0] += Dr; evsum[s, 1] += Ds; evsum[s, 2] += d_true[s]
-                if log:
-                    evf[s, j, EV_DEY] = dEy; evf[s, j, EV_DMIN] = Dmin; evf[s, j, EV_DP] = dP
-                    evf[s, j, EV_E] = Enew; evf[s, j, EV_DEX] = dEx; evf[s, j, EV_DED] = dEd
-                    evf[s, j, EV_DR] = Dr; evf[s, j, EV_DS] = Ds; evf[s, j, EV_DTRUE] = d_true[s]
-                    evx[s, j, EVX_YB] = ybar[s]
-                    n_ev[s] = j + 1
-                k_ev[s] += 1
+                Dmin = (Ds if dmin_mode == DMIN_SAMPLES else Dr) - sat_w[s]
+                _event(s, t, ynew, x[s], Dmin, Dr, Ds, d_true[s], enabled, echo, K, Ebar, ybar, y, E,
+                       pend_in, pend_out, log, evf, evx, n_ev, evsum)
+                sat_w[s] = 0.0
                 interval_reset(x[s], xmax[s], xmin[s])
                 acc_s[s] = 0.0; d_true[s] = 0.0; t_prev[s] = t
             # -- send a packet every network period (it carries the pending dE_x once)
@@ -189,31 +267,38 @@ def run_loop(n_ticks, nsub, Ts, period_ticks, model, mp, fric, flim, K, B, x0,
                                         x[s], xh, vh)
                 hand_reference(ph_kind[ph], t0, ph_t1[ph], start, ph_target[ph], ph_amp[ph], ph_freq[ph],
                                t, xh, vh)
-                grasp = ph_kind[ph] != 2
+                grasp = ph_kind[ph] != RELEASE and ph_kind[ph] != PUSH
+                for i in range(n):
+                    push[i] = ph_force[ph, i] if ph_kind[ph] == PUSH else 0.0
             if log:
                 for i in range(n):
-                    f[i] = _ext(s, i, grasp, op_side, Kh, Bh, xh, vh, w_on, w_axis, w_side, w_x, w_K, w_B,
+                    f[i] = _ext(s, i, grasp, push, op_side, Kh, Bh, xh, vh, w_on, w_axis, w_side, w_x, w_K, w_B,
                                 x[s, i], v[s, i])
                 sx[s, it] = x[s]; sv[s, it] = v[s]; sf[s, it] = f; stau[s, it] = tau[s]
                 sy[s, it] = y[s]; syb[s, it] = ybar[s]; sE[s, it] = E[s]
                 ske[s, it] = kinetic_energy(model[s], mp[s], x[s], v[s], Msc)
         # -- plants over the tick, the control held (zero-order hold), saturated by the device
         for s in range(2):
+            if haptic and s == 1:
+                continue
             clipped = False
             for i in range(n):
+                tau_cmd[i] = tau[s, i]
+                x_start[i] = x[s, i]
                 if tau[s, i] > flim[s]:
                     tau[s, i] = flim[s]; clipped = True
                 elif tau[s, i] < -flim[s]:
                     tau[s, i] = -flim[s]; clipped = True
             if clipped:
                 sat[s] += 1
-        for s in range(2):
             if model[s] == 0:        # point mass: per axis, scalars only (the hot path)
                 for i in range(n):
                     xi, vi = x[s, i], v[s, i]
                     Bi, inv_m, bi, ui = B[s, i], 1.0 / mp[s, i], fric[s, i], tau[s, i]
                     hum = s == op_side and grasp
                     kh, bh, xhi, vhi = (Kh[i], Bh[i], xh[i], vh[i]) if hum else (0.0, 0.0, 0.0, 0.0)
+                    if s == op_side:
+                        ui += push[i]
                     wall = w_on[s] and i == w_axis[s]
                     ws, wx, wk, wb = w_side[s], w_x[s], w_K[s], w_B[s]
                     dd = 0.0
@@ -230,7 +315,7 @@ def run_loop(n_ticks, nsub, Ts, period_ticks, model, mp, fric, flim, K, B, x0,
             else:
                 for m in range(nsub):
                     for i in range(n):
-                        u[i] = tau[s, i] + _ext(s, i, grasp, op_side, Kh, Bh, xh, vh, w_on, w_axis, w_side,
+                        u[i] = tau[s, i] + _ext(s, i, grasp, push, op_side, Kh, Bh, xh, vh, w_on, w_axis, w_side,
                                                 w_x, w_K, w_B, x[s, i], v[s, i])
                     dv = 0.0
                     for i in range(n):
@@ -239,4 +324,13 @@ def run_loop(n_ticks, nsub, Ts, period_ticks, model, mp, fric, flim, K, B, x0,
                     for i in range(n):
                         dv += B[s, i] * v[s, i] * v[s, i]
                     d_true[s] += 0.5 * dv * dt
-    return (sx, sv, sf, stau, sy, syb, sE, ske, evf, evx, n_ev, evsum, sent_x, sent_dE, stats, sat, k_ev)
+            if clipped:
+                # the saturated actuator did the work tau_sat.dx instead of the commanded (2)'s
+                # tau.dx; where that put energy in, the reservoir pays for it at the next event
+                w = 0.0
+                for i in range(n):
+                    w += (tau[s, i] - tau_cmd[i]) * (x[s, i] - x_start[i])
+                if w > 0.0:
+                    sat_w[s] += w
+    return (sx, sv, sf, stau, sy, syb, sE, ske, evf, evx, n_ev, evsum, sent_x, sent_dE, stats, sat,
+            vef[:n_ve], vex[:n_ve])

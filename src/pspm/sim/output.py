@@ -1,4 +1,4 @@
-"""The run-directory contract: summary.json, servo.csv, events.csv (and figure.png, written by
+"""The run-directory contract: summary.json, servo.csv, events.csv, ve.csv in haptic mode (and figure.png, written by
 the plotting module).  Files are written under a temporary name and renamed into place, so a
 reader never sees a half-written file."""
 import json
@@ -51,9 +51,24 @@ def events_table(res):
     return cols, tab[order]
 
 
+VE_AXES = ("x", "v", "x_next", "v_next", "f", "ybar")
+
+
+def ve_table(res):
+    """(header, (K, c) array) of ve.csv (haptic mode): one row per VE step k."""
+    n, ve = res.config["dof"], res.ve
+    cols, data = ["k", "t", "T"], [ve["k"][:, None].astype(float), ve["t"][:, None], ve["T"][:, None]]
+    for c in VE_AXES:
+        cols += _axis_names(c, n)
+        data.append(ve[c])
+    cols.append("E")
+    data.append(ve["E"][:, None])
+    return cols, np.hstack(data)
+
+
 def _write_csv(path, cols, tab):
     tmp = path.with_name(path.name + ".tmp")
-    fmt = [("%d" if c in ("side", "k") else FMT) for c in cols]
+    fmt = [("%d" if c in ("side", "k") else ("%.17g" if c in ("t", "T") else FMT)) for c in cols]
     np.savetxt(tmp, tab, fmt=fmt, delimiter=",", header=",".join(cols), comments="")
     os.replace(tmp, path)
 
@@ -79,4 +94,6 @@ def write_run(res, outdir, metrics):
     out.mkdir(parents=True, exist_ok=True)
     _write_csv(out / "servo.csv", *servo_table(res))
     _write_csv(out / "events.csv", *events_table(res))
+    if res.ve is not None:
+        _write_csv(out / "ve.csv", *ve_table(res))
     write_json(out / "summary.json", {"scenario": res.config["name"], "config": res.config, "metrics": metrics})

@@ -36,6 +36,8 @@ class Result:
         Servo ticks at which each side's actuator saturated.
     sent_dE : ndarray, shape (2, n_sent)
         dE_x carried by each packet sent [J].
+    ve : dict or None
+        Haptic mode: the virtual proxy per VE step (see ``ve.csv``).
     """
 
     config: dict
@@ -46,6 +48,7 @@ class Result:
     saturated_ticks: list
     sent_dE: np.ndarray
     dissipation_sums: np.ndarray = field(default=None)   # (2, 3): sum Dmin range, samples, D
+    ve: dict | None = None     # haptic mode: per VE step k, t, T, E (K,), x, v, x_next, v_next, f, ybar (K, n)
 
 
 def _axes(v, n):
@@ -70,18 +73,40 @@ def _phases(op, n):
     P = len(ph)
     t1 = np.array([p["until"] for p in ph], float)
     kind = np.array([PHASE_KINDS[p["kind"]] for p in ph], np.int64)
-    target, amp = np.zeros((P, n)), np.zeros((P, n))
+    target, amp, force = np.zeros((P, n)), np.zeros((P, n)), np.zeros((P, n))
     freq = np.zeros(P)
     for i, p in enumerate(ph):
         target[i] = _axes(p.get("target", 0.0), n)
         amp[i] = _axes(p.get("amp", 0.0), n)
+        force[i] = _axes(p.get("force", 0.0), n)
         freq[i] = p.get("freq", 0.0)
     t1[-1] = np.inf            # the last phase lasts to the end of the run
-    return t1, kind, target, amp, freq
+    return t1, kind, target, amp, freq, force
 
 
-def schedules(cfg, n_ticks, Ts):
-    """The packet arrivals of both directions, drawn from the config's seed."""
+def ve_intervals(cfg):
+    """Update times t_k and intervals T_k [s] of the virtual environment (haptic mode), drawn
+    from the seed (a stream apart from the network's): steps start at 0 and cover the run."""
+    ve = cfg["ve"]
+    dur = cfg["duration"]
+    if ve["T_kind"] == "trace":
+        tr = read_trace(ve["T_file"])[:, 0]
+        if np.any(tr < ve["T_min"] - 1e-12) or np.any(tr > ve["T_max"] + 1e-12):
+            raise ValueError(f"ve.T_file: intervals must lie in [ve.T_min, ve.T_max]")
+        m = int(np.ceil(dur / tr.mean())) + 2
+        T = tr[np.arange(m) % len(tr)]
+    else:
+        rng = np.random.default_rng([cfg["seed"], 7])
+        m = int(np.ceil(dur / ve["T_min"])) + 2
+        T = rng.uniform(ve["T_min"], ve["T_max"], m)
+    t = np.concatenate([[0.0], np.cumsum(T)[:-1]])
+    keep = t <= dur + 1e-12
+    return t[keep], T[keep]
+
+
+def schedules(cfg, n_ticks, Ts, ve_t=None):
+    """The packet arrivals of both directions, drawn from the config's seed (haptic mode: the
+    virtual environment, side 2, sends one packet at each update time ``ve_t``)."""
     net = cfg["network"]
     rng = np.random.default_rng(cfg["seed"])
     spec = dict(net["delay"])
@@ -89,8 +114,13 @@ def schedules(cfg, n_ticks, Ts):
         spec["_trace"] = read_trace(spec["file"])
     period = net["period"]
     n_sent = int(np.floor(cfg["duration"] / period - 1e-9)) + 1
-    return [make_schedule(rng, n_sent=n_sent, period=period, Ts=Ts, n_ticks=n_ticks, delay_spec=spec,
-                          loss=net["loss"], duplicate=net["duplicate"], direction=d) for d in (0, 1)]
+    out = []
+    for d in (0, 1):
+        ve = ve_t if (d == 1 and ve_t is not None) else None
+        out.append(make_schedule(rng, n_sent=n_sent if ve is None else len(ve), period=period, Ts=Ts,
+                                 n_ticks=n_ticks, delay_spec=spec, loss=net["loss"],
+                                 duplicate=net["duplicate"], direction=d, send_times=ve))
+    return out
 
 
 def prepare(cfg):
@@ -122,7 +152,9 @@ def prepare(cfg):
     w_x = np.array([w["position"] for w in walls], float)
     w_K = np.array([w["stiffness"] for w in walls], float)
     w_B = np.array([w["damping"] for w in walls], float)
-    sch = schedules(cfg, n_ticks, Ts)
+    haptic = cfg["mode"] == "haptic"
+    ve_t, ve_T = ve_intervals(cfg) if haptic else (np.zeros(0), np.zeros(0))
+    sch = schedules(cfg, n_ticks, Ts, ve_t if haptic else None)
     m = max(1, max(len(s.tick) for s in sch))
     arr_tick = np.full((2, m), np.iinfo(np.int64).max, np.int64)
     arr_seq = np.zeros((2, m), np.int64)
@@ -134,7 +166,7 @@ def prepare(cfg):
     args = (n_ticks, cfg["physics_substeps"], Ts, period_ticks, model, mp, fric, flim, K, B, x0,
             p["enabled"], p["iir"], alpha, dmin_mode, p["echo"], E0, Ebar,
             0, _axes(op["K"], n), _axes(op["B"], n), *ph,
-            w_on, w_axis, w_side, w_x, w_K, w_B, n_sent, arr_tick, arr_seq, n_arr)
+            w_on, w_axis, w_side, w_x, w_K, w_B, n_sent, arr_tick, arr_seq, n_arr, haptic, ve_t, ve_T)
     return args, sch
 
 
@@ -142,8 +174,13 @@ def simulate(cfg):
     """Simulate a resolved teleoperation config and return its ``Result``."""
     args, sch = prepare(cfg)
     out = engine.run_loop(*args, True)
-    sx, sv, sf, stau, sy, syb, sE, ske, evf, evx, n_ev, evsum, sent_x, sent_dE, stats, sat, _ = out
+    sx, sv, sf, stau, sy, syb, sE, ske, evf, evx, n_ev, evsum, sent_x, sent_dE, stats, sat, vef, vex = out
     n_ticks, Ts = args[0], args[2]
+    ve = None
+    if cfg["mode"] == "haptic":
+        ve = dict(k=np.arange(len(vef)), t=vef[:, engine.VE_T], T=vef[:, engine.VE_DT], E=vef[:, engine.VE_E],
+                  x=vex[:, engine.VEX_X], v=vex[:, engine.VEX_V], x_next=vex[:, engine.VEX_XN],
+                  v_next=vex[:, engine.VEX_VN], f=vex[:, engine.VEX_F], ybar=vex[:, engine.VEX_YB])
     t = np.arange(n_ticks) * Ts
     servo = dict(x=sx, v=sv, f=sf, tau=stau, y=sy, ybar=syb, E=sE, ke=ske)
     events = []
@@ -167,5 +204,4 @@ def simulate(cfg):
             mean_accepted_interval=(float((st[engine.ST_LAST] - st[engine.ST_FIRST]) * Ts / (acc - 1))
                                     if acc > 1 else None))
     return Result(config=cfg, t=t, servo=servo, events=events, network=network,
-                  saturated_ticks=[int(q) for q in sat], sent_dE=sent_dE[:, :int(args[-4].max())],
-                  dissipation_sums=evsum)
+                  saturated_ticks=[int(q) for q in sat], sent_dE=sent_dE, dissipation_sums=evsum, ve=ve)

@@ -1,0 +1,281 @@
+"""Virtual proxy of the slow, varying-rate VE: the passive integrator (7) and a passive wall.
+
+Notation as in the paper, per axis (M2, B2, K2 diagonal, so the axes decouple): ``x0``, ``v0``
+the proxy state at t_k, ``x1``, ``v1`` at t_{k+1} = t_k + T, ``ybar`` the modulated
+set-position ybar(k) held over the step, ``f`` the environment force f_k of the step,
+``vhat = (v1 + v0) / 2``.  Eq. (7):
+
+    M2 (v1 - v0)/T + B2 vhat + K2 ((x1 + x0)/2 - ybar) = f,      vhat = (x1 - x0)/T.
+
+Multiplying the first equation by vhat T = x1 - x0 gives the exact discrete energy balance
+
+    1/2 M2 (v1^2 - v0^2) + 1/2 K2 [(x1 - ybar)^2 - (x0 - ybar)^2] = f vhat T - B2 vhat^2 T,
+
+so the proxy is passive in discrete time for any T_k > 0, which is what the hybrid passivity (8)
+needs from the VE side.
+
+The virtual wall has the potential U(x) = 1/2 w_K max(0, p)^2 with penetration
+p = w_side (x - w_x) (w_side = +1: the wall blocks x > w_x; -1: it blocks x < w_x).  Its force
+over a step is the discrete gradient f_w = -(U(x1) - U(x0)) / (x1 - x0) (-U'(x0) if x1 = x0),
+so f_w vhat T = U(x0) - U(x1) exactly: the wall stores and returns energy but never makes any,
+whatever the step sizes.  f_w depends on x1, so it is solved together with (7), in closed form
+(see ``proxy_step_wall``).  An explicit penalty force -w_K p(x0) has no such property and
+explodes for a light proxy at slow rates (1 g, 50 ms, w_K = 2e4 N/m: w T ~ 200).
+
+Units: positions [m], velocities [m/s], forces [N], M2 [kg], B2 and w_B [N s/m], K2 and w_K
+[N/m], T [s], energies [J].
+"""
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def wall_potential(x, w_side, w_x, w_K):
+    """Wall potential U(x) = 1/2 w_K max(0, w_side (x - w_x))^2 [J].
+
+    Parameters
+    ----------
+    x : float
+        Proxy position on the wall's axis [m].
+    w_side : float
+        +1: the wall blocks x > w_x; -1: it blocks x < w_x.
+    w_x : float
+        Wall surface position [m].
+    w_K : float
+        Wall stiffness [N/m], >= 0.
+    """
+    s = 1.0 if w_side > 0.0 else -1.0
+    p = s * (x - w_x)
+    if p > 0.0:
+        return 0.5 * w_K * p * p
+    return 0.0
+
+
+@njit(cache=True)
+def proxy_step(M2, B2, K2, ybar, x0, v0, T, f):
+    """One step of (7) on one axis for a given environment force f held over the step.
+
+    (7) is linear in (x1, v1).  With d = x1 - x0 and v1 = 2 d / T - v0 (second equation), the
+    first one reads (2 A / T^2) d = 2 M2 v0 / T + f - K2 (x0 - ybar), with the effective mass
+    A = M2 + B2 T/2 + K2 T^2/4 > 0.
+
+    Parameters
+    ----------
+    M2 : float
+        Proxy mass [kg], > 0.
+    B2 : float
+        Damping to the set-position [N s/m], >= 0.
+    K2 : float
+        Spring to the set-position [N/m], >= 0.
+    ybar : float
+        Modulated set-position ybar(k) held over the step [m].
+    x0, v0 : float
+        Proxy position [m] and velocity [m/s] at t_k.
+    T : float
+        Step T_k = t_{k+1} - t_k [s], > 0.
+    f : float
+        Environment force f_k of the step [N].
+
+    Returns
+    -------
+    x1, v1 : float
+        Proxy position [m] and velocity [m/s] at t_{k+1}.
+    """
+    A = M2 + 0.5 * B2 * T + 0.25 * K2 * T * T
+    d = (M2 * v0 * T + 0.5 * T * T * (f - K2 * (x0 - ybar))) / A      # eq. (7)
+    x1 = x0 + d
+    v1 = 2.0 * (x1 - x0) / T - v0                                     # eq. (7), 2nd line
+    return x1, v1
+
+
+@njit(cache=True)
+def _wall_push(p0, p1, e, w_K, c):
+    """Unclamped outward push W [N] of the wall over a step, in penetration coordinates.
+
+    W = r + c l with r = (U(p1) - U(p0)) / e the secant slope of U (e = p1 - p0, the step's
+    displacement into the wall; r = U'(p0) if e = 0) and l = max(p1, 0) - max(p0, 0) the part of
+    that displacement inside the wall; c = w_B / T.  Each contact mode uses the form that has
+    no cancellation.
+    """
+    if p0 <= 0.0:
+        if p1 <= 0.0:
+            return 0.0                                       # free -> free
+        return 0.5 * w_K * p1 * p1 / e + c * p1              # free -> contact (e >= p1 > 0)
+    if p1 > 0.0:
+        return 0.5 * w_K * (p0 + p1) + c * e                 # contact -> contact
+    return 0.5 * w_K * p0 * p0 / (-e) - c * p0               # contact -> free (-e >= p0 > 0)
+
+
+@njit(cache=True)
+def proxy_step_wall(M2, B2, K2, ybar, x0, v0, T, f_ext, w_side, w_x, w_K, w_B):
+    """One step of (7) on the wall's axis, with the wall force solved exactly with the step.
+
+    The environment force is f = f_ext + f_wall, f_wall = -w_side W, where the outward push
+    W = max(0, r + c l) >= 0 (the wall never pulls) with
+
+    - r = (U(x1) - U(x0)) / (p1 - p0): the discrete gradient of U (U'(x0) if x1 = x0);
+    - c l: the wall damping, c = w_B / T and l = max(p1, 0) - max(p0, 0) the part of the
+      step's penetration displacement e = p1 - p0 that lies inside the wall.  In x coordinates
+      this is -w_B phi vhat with phi = l / e in [0, 1] the fraction of the step's displacement
+      inside the wall: full damping for a step wholly in contact, none for a free step, the
+      inside fraction for a crossing step.  Its work, -w_B phi vhat^2 T <= 0, only dissipates.
+
+    So f_wall vhat T <= U(x0) - U(x1) for every step and any T > 0 (equality if w_B = 0): over
+    any sequence the wall returns at most the energy it stored.
+
+    Mode resolution (closed form, no iteration).  In penetration coordinates (e = s d,
+    s = w_side) the step is h(e) = 0 with
+        h(e) = a e - beta + max(0, r(e) + c l(e)),
+        a = 2 (M2 + B2 T/2 + K2 T^2/4) / T^2 > 0,  beta = s (2 M2 v0/T + f_ext - K2 (x0 - ybar)).
+    U is convex and C^1, so its secant slope from the fixed point p0, r(e), is continuous and
+    non-decreasing in e; l(e) is continuous and non-decreasing; hence h is continuous and
+    strictly increasing (slope >= a), h -> -inf / +inf at e -> -inf / +inf: EXACTLY ONE root.
+    The only breakpoint is e* = -p0 (p1 = 0), and the sign of h(e*) says on which side the
+    root lies.  On each side e h(e) is linear or quadratic (unclamped):
+    - p0 <= 0 (free start): h(e*) = -a p0 - beta >= 0: free root e = beta / a.  Otherwise the
+      step enters the wall: p1 > 0 solves (a + w_K/2 + c) p1^2 - (2 a p0 + beta + c p0) p1
+      + p0 (a p0 + beta) = 0, whose constant term is <= 0, so it has exactly one positive root
+      (the other, <= 0, belongs to the wrong mode and is discarded);
+    - p0 > 0 (contact start): h(e*) = (w_K/2 - a - c) p0 - beta <= 0: stays in contact, linear
+      e = (beta - w_K p0) / (a + w_K/2 + c).  Otherwise the step leaves the wall: e solves
+      a e^2 - (beta + c p0) e - w_K p0^2 / 2 = 0, roots of opposite signs, take the negative one.
+    Then the no-pull clamp: max(0, .) is non-decreasing too, so if the unclamped root has
+    r + c l >= 0 it is the root; else (possible only with w_B > 0 while leaving) the root is
+    the force-free e = beta / a.  The quadratics are solved with the cancellation-free root
+    formula.  The wall force returned is then evaluated from the final positions (so it is the
+    exact secant of the positions returned, to round-off), and v1 from the 2nd line of (7).
+
+    Parameters
+    ----------
+    M2, B2, K2, ybar, x0, v0, T :
+        As in ``proxy_step`` [kg], [N s/m], [N/m], [m], [m], [m/s], [s].
+    f_ext : float
+        Environment force other than the wall, held over the step [N].
+    w_side : float
+        +1: the wall blocks x > w_x; -1: it blocks x < w_x.
+    w_x : float
+        Wall surface position [m].
+    w_K : float
+        Wall stiffness [N/m], >= 0.
+    w_B : float
+        Wall damping [N s/m], >= 0.
+
+    Returns
+    -------
+    x1, v1 : float
+        Proxy position [m] and velocity [m/s] at t_{k+1}.
+    f : float
+        Total environment force f_k = f_ext + f_wall of the step [N] (the f of (7) and (8)).
+    """
+    s = 1.0 if w_side > 0.0 else -1.0
+    a = 2.0 * (M2 + 0.5 * B2 * T + 0.25 * K2 * T * T) / (T * T)
+    beta = s * (2.0 * M2 * v0 / T + f_ext - K2 * (x0 - ybar))
+    c = w_B / T
+    k = w_K
+    p0 = s * (x0 - w_x)
+    if p0 <= 0.0:
+        if -a * p0 - beta >= 0.0:                 # h(e*) >= 0: free -> free
+            e = beta / a
+            p1 = p0 + e
+        else:                                     # free -> contact
+            qa = a + 0.5 * k + c
+            qb = -(2.0 * a * p0 + beta + c * p0)
+            qc = p0 * (a * p0 + beta)             # <= 0 in this branch
+            sq = np.sqrt(qb * qb - 4.0 * qa * qc)
+            if qb <= 0.0:
+                p1 = (-qb + sq) / (2.0 * qa)
+            else:
+                p1 = -2.0 * qc / (qb + sq)
+            e = p1 - p0
+    else:
+        if (0.5 * k - a - c) * p0 - beta <= 0.0:  # h(e*) <= 0: contact -> contact
+            e = (beta - k * p0) / (a + 0.5 * k + c)
+            p1 = p0 + e
+        else:                                     # contact -> free
+            qb = -(beta + c * p0)
+            qc = -0.5 * k * p0 * p0               # < 0 unless w_K = 0 (then qb > 0)
+            sq = np.sqrt(qb * qb - 4.0 * a * qc)
+            if qb >= 0.0:
+                e = (-qb - sq) / (2.0 * a)
+            else:
+                e = 2.0 * qc / (-qb + sq)
+            p1 = p0 + e
+    if _wall_push(p0, p1, e, k, c) < 0.0:         # the wall would pull: force-free step
+        e = beta / a
+        p1 = p0 + e
+    # The crossing modes land on the surface side given by p1; build x1 from whichever of
+    # x0 + d or the surface offset is the better-conditioned sum.
+    if (p0 <= 0.0) != (p1 <= 0.0):
+        x1 = w_x + s * p1
+    else:
+        x1 = x0 + s * e
+    # Evaluate the wall force from the positions actually returned: exact discrete gradient.
+    e1 = s * (x1 - x0)
+    p1 = s * (x1 - w_x)
+    W = _wall_push(p0, p1, e1, k, c)
+    if W < 0.0:
+        W = 0.0
+    f = f_ext - s * W
+    v1 = 2.0 * (x1 - x0) / T - v0                 # eq. (7), 2nd line
+    return x1, v1, f
+
+
+@njit(cache=True)
+def ve_step(M2, B2, K2, ybar, x, v, T, f_ext, wall_axis, w_on, w_side, w_x, w_K, w_B,
+            x_next, v_next, f_out):
+    """One VE update of the n-DOF proxy with (7), axis by axis, the wall on ``wall_axis``.
+
+    Parameters
+    ----------
+    M2, B2, K2 : ndarray, shape (n,)
+        Diagonal proxy mass [kg], damping [N s/m] and spring [N/m] gains of (7).
+    ybar : ndarray, shape (n,)
+        Modulated set-position ybar(k) [m].
+    x, v : ndarray, shape (n,)
+        Proxy position [m] and velocity [m/s] at t_k.
+    T : float
+        Step T_k [s], > 0.
+    f_ext : ndarray, shape (n,)
+        Environment force other than the wall, held over the step [N].
+    wall_axis : int
+        Axis the wall acts on.
+    w_on : bool
+        Whether the wall exists.
+    w_side, w_x, w_K, w_B : float
+        Wall side (+1/-1), surface [m], stiffness [N/m], damping [N s/m]
+        (see ``proxy_step_wall``).
+    x_next, v_next : ndarray, shape (n,)
+        Filled with the state at t_{k+1} [m], [m/s].
+    f_out : ndarray, shape (n,)
+        Filled with the total environment force f_k of (7) per axis [N].
+    """
+    for i in range(x.shape[0]):
+        if w_on and i == wall_axis:
+            x1, v1, f = proxy_step_wall(M2[i], B2[i], K2[i], ybar[i], x[i], v[i], T, f_ext[i],
+                                        w_side, w_x, w_K, w_B)
+        else:
+            f = f_ext[i]
+            x1, v1 = proxy_step(M2[i], B2[i], K2[i], ybar[i], x[i], v[i], T, f)
+        x_next[i] = x1
+        v_next[i] = v1
+        f_out[i] = f
+
+
+@njit(cache=True)
+def step_dissipation(B2, v0, v1, T):
+    """Exact dissipation of one step of (7) by the damper B2: sum_i B2_i vhat_i^2 T [J].
+
+    Parameters
+    ----------
+    B2 : ndarray, shape (n,)
+        Diagonal damping gains [N s/m].
+    v0, v1 : ndarray, shape (n,)
+        Velocities at t_k and t_{k+1} [m/s].
+    T : float
+        Step T_k [s].
+    """
+    s = 0.0
+    for i in range(B2.shape[0]):
+        vh = 0.5 * (v0[i] + v1[i])
+        s += B2[i] * vh * vh
+    return s * T
