@@ -16,7 +16,8 @@ from numba import njit
 
 from pspm.core.pspm import DMIN_SAMPLES, dmin_range, interval_reset, interval_track, modulate, spring_energy
 from pspm.dynamics.interaction import hand_reference, operator_force, wall_force
-from pspm.dynamics.robots import kinetic_energy, step
+from pspm.dynamics.plant import plant_tick
+from pspm.dynamics.robots import kinetic_energy
 from pspm.haptics.integrator import step_dissipation, ve_step
 from pspm.network.channel import ACCEPT, DUPLICATE, classify
 from pspm.network.iir import iir_step
@@ -281,56 +282,13 @@ def run_loop(n_ticks, nsub, Ts, period_ticks, model, mp, fric, flim, K, B, x0,
         for s in range(2):
             if haptic and s == 1:
                 continue
-            clipped = False
-            for i in range(n):
-                tau_cmd[i] = tau[s, i]
-                x_start[i] = x[s, i]
-                if tau[s, i] > flim[s]:
-                    tau[s, i] = flim[s]; clipped = True
-                elif tau[s, i] < -flim[s]:
-                    tau[s, i] = -flim[s]; clipped = True
+            clipped, w, diss = plant_tick(s, model[s], mp, fric, flim[s], B, x, v, tau,
+                                          s == op_side and grasp, Kh, Bh, xh, vh, push,
+                                          w_on[s], w_axis[s], w_side[s], w_x[s], w_K[s], w_B[s], nsub, dt,
+                                          u, Msc, Csc, tau_cmd, x_start)
             if clipped:
                 sat[s] += 1
-            if model[s] == 0:        # point mass: per axis, scalars only (the hot path)
-                for i in range(n):
-                    xi, vi = x[s, i], v[s, i]
-                    Bi, inv_m, bi, ui = B[s, i], 1.0 / mp[s, i], fric[s, i], tau[s, i]
-                    hum = s == op_side and grasp
-                    kh, bh, xhi, vhi = (Kh[i], Bh[i], xh[i], vh[i]) if hum else (0.0, 0.0, 0.0, 0.0)
-                    if s == op_side:
-                        ui += push[i]
-                    wall = w_on[s] and i == w_axis[s]
-                    ws, wx, wk, wb = w_side[s], w_x[s], w_K[s], w_B[s]
-                    dd = 0.0
-                    for m in range(nsub):
-                        fi = kh * (xhi - xi) + bh * (vhi - vi)
-                        if wall:
-                            fi += wall_force(ws, wx, wk, wb, xi, vi)
-                        v_old = vi
-                        vi += dt * (ui + fi - bi * vi) * inv_m
-                        xi += dt * vi
-                        dd += v_old * v_old + vi * vi
-                    x[s, i], v[s, i] = xi, vi
-                    d_true[s] += 0.5 * Bi * dd * dt
-            else:
-                for m in range(nsub):
-                    for i in range(n):
-                        u[i] = tau[s, i] + _ext(s, i, grasp, push, op_side, Kh, Bh, xh, vh, w_on, w_axis, w_side,
-                                                w_x, w_K, w_B, x[s, i], v[s, i])
-                    dv = 0.0
-                    for i in range(n):
-                        dv += B[s, i] * v[s, i] * v[s, i]
-                    step(model[s], mp[s], fric[s], x[s], v[s], u, dt, Msc, Csc)
-                    for i in range(n):
-                        dv += B[s, i] * v[s, i] * v[s, i]
-                    d_true[s] += 0.5 * dv * dt
-            if clipped:
-                # the saturated actuator did the work tau_sat.dx instead of the commanded (2)'s
-                # tau.dx; where that put energy in, the reservoir pays for it at the next event
-                w = 0.0
-                for i in range(n):
-                    w += (tau[s, i] - tau_cmd[i]) * (x[s, i] - x_start[i])
-                if w > 0.0:
-                    sat_w[s] += w
+            sat_w[s] += w
+            d_true[s] += diss
     return (sx, sv, sf, stau, sy, syb, sE, ske, evf, evx, n_ev, evsum, sent_x, sent_dE, stats, sat,
             vef[:n_ve], vex[:n_ve])
