@@ -87,6 +87,34 @@ def _cmd_bench(a):
     return 0
 
 
+def _cmd_side(a):
+    from pspm.runtime.side import side_main
+
+    return side_main(a)
+
+
+def _cmd_teleop(a):
+    from pspm.runtime.teleop import teleop
+
+    parts = []
+    for p in a.partition:
+        t0, _, t1 = p.partition(":")
+        try:
+            parts.append((float(t0), float(t1)))
+        except ValueError:
+            raise ValueError(f"--partition: expected T0:T1 in seconds, got {p!r}") from None
+    res, pair = teleop(a.scenario, a.out, overrides=a.set, seed=a.seed, partitions=parts, plot=not a.no_plot)
+    print(f"{res.config['name']}: {res.config['duration']:g} s in real time over UDP -> {a.out}")
+    print(_fmt_summary(pair["metrics"]))
+    for name, m in pair["sides"].items():
+        d = m["one_way_delay_p50"]
+        print(f"  {name}: servo period p50/p99/max {1e3 * m['servo_period_p50']:.3f}/{1e3 * m['servo_period_p99']:.3f}/"
+              f"{1e3 * m['servo_period_max']:.1f} ms, deadline misses {m['deadline_misses']}, one-way delay p50 "
+              f"{'-' if d is None else f'{1e3 * d:.1f} ms'}, rejected datagrams "
+              f"{sum(v for k, v in m['decode'].items() if k != 'ok')}")
+    return 0
+
+
 def _parser():
     p = argparse.ArgumentParser(prog="pspm", description="Passive set-position modulation: simulate, "
                                 "reproduce the paper, benchmark.")
@@ -102,6 +130,29 @@ def _parser():
     q = sub.add_parser("reproduce", help="run every Section III and IV scenario and write report.md")
     q.add_argument("--out", required=True, help="output directory")
     q.add_argument("--seed", type=int, default=None, help="seed for every scenario")
+    sd = sub.add_parser("side", help="one side of a real networked teleoperator (a UDP servo loop)")
+    sd.add_argument("role", choices=("master", "slave"))
+    sd.add_argument("scenario", help="scenario name or TOML path (as in `pspm run`)")
+    sd.add_argument("--bind", required=True, metavar="HOST:PORT", help="local UDP address")
+    sd.add_argument("--peer", required=True, metavar="HOST:PORT", help="the peer's (or the relay's) address")
+    sd.add_argument("--out", required=True, help="output directory of this side")
+    sd.add_argument("--key-file", default=None, help="pre-shared HMAC key (else $PSPM_KEY)")
+    sd.add_argument("--insecure", action="store_true", help="no key: loopback only")
+    sd.add_argument("--device", default="sim", choices=("sim", "openhaptics"), help="device backend")
+    sd.add_argument("--seed", type=int, default=None)
+    sd.add_argument("--duration", type=float, default=None, help="override the scenario's duration [s]")
+    sd.add_argument("--progress", action="store_true", help="write OUT/progress.json twice a second")
+    sd.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    tp = sub.add_parser("teleop", help="slave, relay and master on loopback in real time")
+    tp.add_argument("scenario")
+    tp.add_argument("--out", required=True)
+    tp.add_argument("--seed", type=int, default=None)
+    tp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    tp.add_argument("--partition", action="append", default=[], metavar="T0:T1",
+                    help="the relay drops everything between T0 and T1 [s] after its start")
+    tp.add_argument("--no-plot", action="store_true")
+    sub.add_parser("relay", help="UDP relay applying a scenario's channel model (see `pspm relay --help`)",
+                   add_help=False)
     b = sub.add_parser("bench", help="real-time factor of the simulation core")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("--repeat", type=int, default=5, help="timed repetitions (best is reported)")
@@ -111,10 +162,20 @@ def _parser():
 def main(argv=None):
     from pspm.scenarios import ConfigError
 
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["relay"]:
+        from pspm.runtime.relay import relay_main
+
+        return relay_main(argv[1:])
     a = _parser().parse_args(argv)
+    cmds = {"list": _cmd_list, "run": _cmd_run, "reproduce": _cmd_reproduce, "bench": _cmd_bench,
+            "side": _cmd_side, "teleop": _cmd_teleop}
     try:
-        return {"list": _cmd_list, "run": _cmd_run, "reproduce": _cmd_reproduce, "bench": _cmd_bench}[a.cmd](a)
-    except ConfigError as exc:
+        return cmds[a.cmd](a)
+    except (ConfigError, ValueError) as exc:
+        print(f"pspm: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
         print(f"pspm: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

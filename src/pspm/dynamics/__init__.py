@@ -9,8 +9,10 @@ from pspm.dynamics.interaction import (
     PHASE_KINDS,
     hand_reference,
     operator_force,
+    phase_advance,
     wall_force,
 )
+from pspm.dynamics.plant import plant_tick
 from pspm.dynamics.robots import (
     MODELS,
     coriolis_matrix,
@@ -27,6 +29,8 @@ __all__ = [
     "kinetic_energy",
     "mass_matrix",
     "operator_force",
+    "phase_advance",
+    "plant_tick",
     "step",
     "wall_force",
 ]

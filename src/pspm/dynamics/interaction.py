@@ -16,6 +16,7 @@ from numba import njit
 #: ``target`` over the phase; release: f = 0; shake: start point + amp sin(2 pi freq (t - t0));
 #: push: an open-loop force ``force`` [N] (an impulsive push when the phase is short).
 PHASE_KINDS = {"hold": 0, "move": 1, "release": 2, "shake": 3, "push": 4}
+RELEASE, PUSH = PHASE_KINDS["release"], PHASE_KINDS["push"]
 
 
 @njit(cache=True)
@@ -56,3 +57,23 @@ def wall_force(side, xw, Kw, Bw, x, v):
         if push > 0.0:
             return -side * push
     return 0.0
+
+
+@njit(cache=True)
+def phase_advance(t, ph, ph_t1, ph_kind, ph_target, ph_amp, ph_freq, t0, start, x, xh, vh):
+    """Move the operator script to the phase containing time t [s]; returns (ph, t0).
+
+    A new phase starts where the hand was at the end of the old one, or where the device is
+    (x) if the operator had let go or only pushed.  ``start`` (n,) is updated in place;
+    xh, vh are scratch space.
+    """
+    while ph < ph_t1.shape[0] - 1 and t >= ph_t1[ph]:
+        if ph_kind[ph] == RELEASE or ph_kind[ph] == PUSH:
+            start[:] = x
+        else:
+            hand_reference(ph_kind[ph], t0, ph_t1[ph], start, ph_target[ph], ph_amp[ph], ph_freq[ph],
+                           ph_t1[ph], xh, vh)
+            start[:] = xh
+        t0 = ph_t1[ph]
+        ph += 1
+    return ph, t0

@@ -3,6 +3,8 @@
 Each side sends a packet every ``period`` [s] carrying (sequence number, send time, position,
 dE_x).  Every copy of a packet gets its own one-way delay [s] from a distribution in ``DELAYS``
 and is lost with probability ``loss``; with probability ``duplicate`` a packet is sent twice.
+``draw_copies`` draws this fate for any packets (the simulator's ``make_schedule`` for a whole run,
+the UDP relay of ``pspm.runtime.relay`` per datagram: one channel model for both).
 The receiver (``classify``) accepts a packet only if it is newer than the newest accepted one
 (the paper's dropping of time-swapped packets) and credits the dE of every distinct packet
 exactly once, duplicates included.
@@ -16,21 +18,22 @@ from numba import njit
 ACCEPT, STALE, DUPLICATE = 0, 1, 2
 
 
-def _uniform(rng, n, spec):
-    return rng.uniform(spec["min"], spec["max"], n)
+def _uniform(rng, seq, spec, direction=0):
+    return rng.uniform(spec["min"], spec["max"], len(seq))
 
 
-def _constant(rng, n, spec):
-    return np.full(n, float(spec["min"]))
+def _constant(rng, seq, spec, direction=0):
+    return np.full(len(seq), float(spec["min"]))
 
 
-def _trace(rng, n, spec, column=0):
+def _trace(rng, seq, spec, direction=0):
     d = spec["_trace"]
-    col = d[:, min(column, d.shape[1] - 1)]
-    return col[np.arange(n) % len(col)]
+    col = d[:, min(direction, d.shape[1] - 1)]      # one column serves both directions
+    return col[seq % len(col)]
 
 
-#: one-way delay distributions by TOML name: f(rng, n, spec) -> delays [s], shape (n,)
+#: one-way delay distributions by TOML name:
+#: f(rng, seq, spec, direction) -> delay [s] of each copy, shape (len(seq),)
 DELAYS = {"uniform": _uniform, "constant": _constant, "trace": _trace}
 
 
@@ -75,6 +78,56 @@ class Schedule:
     n_lost: int
 
 
+def load_delay_spec(delay):
+    """The delay spec of ``draw_copies`` from a resolved ``network.delay`` config: a copy of it,
+    with the trace file read into ``"_trace"`` (shape (m, 1 or 2) [s]) for kind = "trace"."""
+    spec = dict(delay)
+    if spec["kind"] == "trace":
+        spec["_trace"] = read_trace(spec["file"])
+    return spec
+
+
+def draw_copies(rng, seqs, *, delay_spec, loss, duplicate, direction=0):
+    """Draw the channel's fate of packets: duplication, one-way delay and loss of each copy.
+
+    The one channel model of pspm: ``make_schedule`` (the simulator) calls it for a whole run,
+    the UDP relay for each datagram.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        Source of randomness.
+    seqs : array_like of int, shape (n,)
+        Sequence numbers of the packets sent (the trace index for kind = "trace").
+    delay_spec : dict
+        ``network.delay`` config (kind, min [s], max [s], and ``_trace`` for kind = "trace",
+        see ``load_delay_spec``).
+    loss, duplicate : float
+        Probability that a copy is lost, and that a packet is sent twice.
+    direction : int
+        0 master->slave, 1 slave->master (the trace column if the trace has two).
+
+    Returns
+    -------
+    copy_seqs : ndarray of int64, shape (m,)
+        Sequence number of each copy: ``seqs`` first, then those duplicated (n <= m <= 2 n).
+    delays : ndarray, shape (m,)
+        One-way delay of each copy [s].
+    lost : ndarray of bool, shape (m,)
+        Whether each copy is lost.
+    """
+    kind = delay_spec["kind"]
+    if kind not in DELAYS:
+        raise ValueError(f"network.delay.kind: must be one of {', '.join(map(repr, DELAYS))}, got {kind!r}")
+    seqs = np.asarray(seqs, dtype=np.int64).reshape(-1)
+    # the order of the draws is part of the model: a seed gives the same schedule as ever
+    dup = rng.random(len(seqs)) < duplicate
+    copy_seqs = np.concatenate([seqs, seqs[dup]])
+    delays = np.asarray(DELAYS[kind](rng, copy_seqs, delay_spec, direction), float)
+    lost = rng.random(len(copy_seqs)) < loss
+    return copy_seqs, delays, lost
+
+
 def make_schedule(rng, *, n_sent, period, Ts, n_ticks, delay_spec, loss, duplicate, direction=0,
                   send_times=None):
     """Draw the arrivals of one direction.
@@ -99,17 +152,9 @@ def make_schedule(rng, *, n_sent, period, Ts, n_ticks, delay_spec, loss, duplica
         Send time of each packet [s] (a virtual environment's update times); default
         seq * period.
     """
-    kind = delay_spec["kind"]
     seq = np.arange(n_sent, dtype=np.int64)
-    dup = rng.random(n_sent) < duplicate
-    seqs = np.concatenate([seq, seq[dup]])
-    draw = DELAYS[kind]
-    if kind == "trace":
-        delays = np.concatenate([draw(rng, n_sent, delay_spec, direction),
-                                 draw(rng, n_sent, delay_spec, direction)[dup]])
-    else:
-        delays = draw(rng, len(seqs), delay_spec)
-    lost = rng.random(len(seqs)) < loss
+    seqs, delays, lost = draw_copies(rng, seq, delay_spec=delay_spec, loss=loss, duplicate=duplicate,
+                                     direction=direction)
     sent_at = seqs * period if send_times is None else np.asarray(send_times, float)[seqs]
     send_tick = np.ceil(sent_at / Ts - 1e-9).astype(np.int64)
     arrive = sent_at + delays

@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 
 from pspm.core.pspm import DMIN_SAMPLES, dmin_range, interval_reset, interval_track, modulate, spring_energy
-from pspm.dynamics.interaction import hand_reference, operator_force, wall_force
+from pspm.dynamics.interaction import RELEASE, PUSH, hand_reference, operator_force, phase_advance, wall_force
 from pspm.dynamics.plant import plant_tick
 from pspm.dynamics.robots import kinetic_energy
 from pspm.haptics.integrator import step_dissipation, ve_step
@@ -32,25 +32,6 @@ ST_ARRIVED, ST_ACCEPTED, ST_STALE, ST_DUP, ST_FIRST, ST_LAST = range(6)
 # per-step VE log: scalars and per-axis blocks
 VE_T, VE_DT, VE_E = range(3)
 VEX_X, VEX_V, VEX_XN, VEX_VN, VEX_F, VEX_YB = range(6)
-# operator phase kinds that leave the hand where the device is when they end (let go, push)
-RELEASE, PUSH = 2, 4
-
-
-@njit(cache=True)
-def _phase_advance(t, ph, ph_t1, ph_kind, ph_target, ph_amp, ph_freq, t0, start, x, xh, vh):
-    """Move the operator script to the phase containing t; returns (ph, t0)."""
-    while ph < ph_t1.shape[0] - 1 and t >= ph_t1[ph]:
-        # the new phase starts where the hand was at the end of the old one, or where the
-        # device is if the operator had let go (or only pushed)
-        if ph_kind[ph] == RELEASE or ph_kind[ph] == PUSH:
-            start[:] = x
-        else:
-            hand_reference(ph_kind[ph], t0, ph_t1[ph], start, ph_target[ph], ph_amp[ph], ph_freq[ph],
-                           ph_t1[ph], xh, vh)
-            start[:] = xh
-        t0 = ph_t1[ph]
-        ph += 1
-    return ph, t0
 
 
 @njit(cache=True, inline="always")
@@ -264,7 +245,7 @@ def run_loop(n_ticks, nsub, Ts, period_ticks, model, mp, fric, flim, K, B, x0,
                 tau[s, i] = -B[s, i] * v[s, i] - K[s, i] * (x[s, i] - ybar[s, i])
             if s == op_side:
                 # the hand reference is sampled at the servo rate and held over the tick
-                ph, t0 = _phase_advance(t, ph, ph_t1, ph_kind, ph_target, ph_amp, ph_freq, t0, start,
+                ph, t0 = phase_advance(t, ph, ph_t1, ph_kind, ph_target, ph_amp, ph_freq, t0, start,
                                         x[s], xh, vh)
                 hand_reference(ph_kind[ph], t0, ph_t1[ph], start, ph_target[ph], ph_amp[ph], ph_freq[ph],
                                t, xh, vh)

@@ -14,7 +14,7 @@ EVENT_EXTRA = ("Dmin_range", "Dmin_samples", "D")
 FMT = "%.12g"
 
 
-def _axis_names(base, n):
+def axis_names(base, n):
     return [base] if n == 1 else [f"{base}_{j}" for j in range(n)]
 
 
@@ -24,7 +24,7 @@ def servo_table(res):
     cols, data = ["t"], [res.t[:, None]]
     for s in range(2):
         for c in SERVO_AXES:
-            cols += _axis_names(f"{c}{s + 1}", n)
+            cols += axis_names(f"{c}{s + 1}", n)
             data.append(res.servo[c][s])
         for c in ("E", "ke"):
             cols.append(f"{c}{s + 1}")
@@ -37,7 +37,7 @@ def events_table(res):
     n = res.config["dof"]
     cols = ["side", "k", "t", *EVENT_SCALARS]
     for c in EVENT_AXES:
-        cols += _axis_names(c, n)
+        cols += axis_names(c, n)
     cols += list(EVENT_EXTRA)
     blocks = []
     for s in range(2):
@@ -59,14 +59,14 @@ def ve_table(res):
     n, ve = res.config["dof"], res.ve
     cols, data = ["k", "t", "T"], [ve["k"][:, None].astype(float), ve["t"][:, None], ve["T"][:, None]]
     for c in VE_AXES:
-        cols += _axis_names(c, n)
+        cols += axis_names(c, n)
         data.append(ve[c])
     cols.append("E")
     data.append(ve["E"][:, None])
     return cols, np.hstack(data)
 
 
-def _write_csv(path, cols, tab):
+def write_csv(path, cols, tab):
     tmp = path.with_name(path.name + ".tmp")
     fmt = [("%d" if c in ("side", "k") else ("%.17g" if c in ("t", "T") else FMT)) for c in cols]
     np.savetxt(tmp, tab, fmt=fmt, delimiter=",", header=",".join(cols), comments="")
@@ -92,8 +92,19 @@ def write_run(res, outdir, metrics):
     """Write summary.json, servo.csv and events.csv of a run into ``outdir`` (created)."""
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
-    _write_csv(out / "servo.csv", *servo_table(res))
-    _write_csv(out / "events.csv", *events_table(res))
+    write_csv(out / "servo.csv", *servo_table(res))
+    write_csv(out / "events.csv", *events_table(res))
     if res.ve is not None:
-        _write_csv(out / "ve.csv", *ve_table(res))
+        write_csv(out / "ve.csv", *ve_table(res))
     write_json(out / "summary.json", {"scenario": res.config["name"], "config": res.config, "metrics": metrics})
+
+
+def read_csv(path):
+    """A CSV written by ``write_csv`` -> {column: float array} (works for a header-only file)."""
+    path = Path(path)
+    with open(path) as fh:
+        cols = fh.readline().strip().split(",")
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    if data.size == 0:
+        data = np.zeros((0, len(cols)))
+    return {c: data[:, j] for j, c in enumerate(cols)}

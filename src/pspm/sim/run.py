@@ -51,24 +51,24 @@ class Result:
     ve: dict | None = None     # haptic mode: per VE step k, t, T, E (K,), x, v, x_next, v_next, f, ybar (K, n)
 
 
-def _axes(v, n):
+def axes(v, n):
     return np.broadcast_to(np.asarray(v, float), (n,)).copy()
 
 
-def _model_params(side, n):
+def model_params(side, n):
     model = MODELS[side["model"]]
     mp = np.zeros(max(8, n))
     if model == MODELS["point"]:
-        mp[:n] = _axes(side["mass"], n)
+        mp[:n] = axes(side["mass"], n)
     else:
-        m1, m2 = _axes(side["link_mass"], 2)
-        l1, l2 = _axes(side["link_length"], 2)
+        m1, m2 = axes(side["link_mass"], 2)
+        l1, l2 = axes(side["link_length"], 2)
         # uniform slender links: centre of mass at mid-length, I = m l^2 / 12
         mp[:8] = (m1, m2, l1, l2, l1 / 2, l2 / 2, m1 * l1 ** 2 / 12, m2 * l2 ** 2 / 12)
     return model, mp
 
 
-def _phases(op, n):
+def phase_arrays(op, n):
     ph = op["phases"]
     P = len(ph)
     t1 = np.array([p["until"] for p in ph], float)
@@ -76,9 +76,9 @@ def _phases(op, n):
     target, amp, force = np.zeros((P, n)), np.zeros((P, n)), np.zeros((P, n))
     freq = np.zeros(P)
     for i, p in enumerate(ph):
-        target[i] = _axes(p.get("target", 0.0), n)
-        amp[i] = _axes(p.get("amp", 0.0), n)
-        force[i] = _axes(p.get("force", 0.0), n)
+        target[i] = axes(p.get("target", 0.0), n)
+        amp[i] = axes(p.get("amp", 0.0), n)
+        force[i] = axes(p.get("force", 0.0), n)
         freq[i] = p.get("freq", 0.0)
     t1[-1] = np.inf            # the last phase lasts to the end of the run
     return t1, kind, target, amp, freq, force
@@ -130,21 +130,21 @@ def prepare(cfg):
     n_ticks = int(round(cfg["duration"] / Ts)) + 1
     period_ticks = int(round(cfg["network"]["period"] / Ts))
     sides = [cfg[s] for s in SIDES]
-    models = [_model_params(s, n) for s in sides]
+    models = [model_params(s, n) for s in sides]
     model = np.array([m for m, _ in models], np.int64)
     mp = np.stack([p for _, p in models])
-    fric = np.stack([_axes(s["friction"], n) for s in sides])
+    fric = np.stack([axes(s["friction"], n) for s in sides])
     flim = np.array([s["force_limit"] for s in sides], float)
-    K = np.stack([_axes(s["K"], n) for s in sides])
-    B = np.stack([_axes(s["B"], n) for s in sides])
-    x0 = np.stack([_axes(s["x0"], n) for s in sides])
+    K = np.stack([axes(s["K"], n) for s in sides])
+    B = np.stack([axes(s["B"], n) for s in sides])
+    x0 = np.stack([axes(s["x0"], n) for s in sides])
     p = cfg["pspm"]
     E0 = np.array([s["E0"] for s in sides]) if p["enabled"] else np.zeros(2)
     Ebar = np.array([s["Ebar"] for s in sides])
     alpha = iir_alpha(p["iir_cutoff"], cfg["network"]["period"])
     dmin_mode = DMIN_SAMPLES if p["dmin"] == "samples" else DMIN_RANGE
     op = cfg["operator"]
-    ph = _phases(op, n)
+    ph = phase_arrays(op, n)
     walls = [s["wall"] for s in sides]
     w_on = np.array([w["enabled"] for w in walls], np.bool_)
     w_axis = np.array([w["axis"] for w in walls], np.int64)
@@ -165,7 +165,7 @@ def prepare(cfg):
     n_sent = np.array([s.n_sent for s in sch], np.int64)
     args = (n_ticks, cfg["physics_substeps"], Ts, period_ticks, model, mp, fric, flim, K, B, x0,
             p["enabled"], p["iir"], alpha, dmin_mode, p["echo"], E0, Ebar,
-            0, _axes(op["K"], n), _axes(op["B"], n), *ph,
+            0, axes(op["K"], n), axes(op["B"], n), *ph,
             w_on, w_axis, w_side, w_x, w_K, w_B, n_sent, arr_tick, arr_seq, n_arr, haptic, ve_t, ve_T)
     return args, sch
 

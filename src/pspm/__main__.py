@@ -1,0 +1,6 @@
+"""``python -m pspm``: the same as the ``pspm`` command."""
+import sys
+
+from pspm.cli import main
+
+sys.exit(main())

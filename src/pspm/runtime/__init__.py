@@ -1,0 +1,11 @@
+"""The real-time runtime: master and slave as separate processes over UDP.
+
+``wire``: the versioned, HMAC-authenticated datagram format and its decoder (bad datagrams are
+counted by reason and dropped, never raise).  ``receiver``: the receiver rule per (session,
+sequence) on top of ``pspm.network.classify``.  ``relay``: a UDP relay that applies a scenario's
+channel model (the simulator's code) to real datagrams.  ``side``: one side's soft real-time
+servo loop driving the same PSPM core and plant models as the simulator.  ``devices``: device
+backends (``sim``; ``openhaptics`` as an optional extra).  ``teleop``: starts slave, relay and
+master and merges their outputs.  May import every lower layer (core, dynamics, network,
+scenarios, sim.output, analysis); never plotting at import time.
+"""

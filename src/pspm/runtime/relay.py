@@ -1,0 +1,481 @@
+"""UDP relay that applies a scenario's channel model to real datagrams, in both directions.
+
+The master sends to the relay's master-side socket (``listen_master``), the slave to its
+slave-side socket (``listen_slave``).  Each datagram received on one side gets its fate from
+``pspm.network.channel.draw_copies`` -- the simulator's channel model: duplication, one-way
+delay from the scenario's ``network.delay`` distribution or trace, Bernoulli loss per copy --
+and every surviving copy leaves through the *other* side's socket at arrival time + delay, so
+each side sees the relay at the address it sends to.  Datagrams are never parsed: empty,
+garbage and 64 KiB datagrams are forwarded like any other.  During a partition window every
+datagram that arrives is dropped.
+
+Directions are named as in the simulator's results: ``"1->2"`` (index 0, master -> slave) and
+``"2->1"`` (index 1, slave -> master).  The index of a datagram in its direction (0, 1, ...) is
+its sequence number for the channel model (the row of a delay trace).
+
+May import numpy, pspm.network and pspm.scenarios.
+"""
+import argparse
+import heapq
+import itertools
+import json
+import math
+import os
+import selectors
+import signal
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pspm.network.channel import draw_copies, load_delay_spec
+
+DIRECTIONS = ("1->2", "2->1")
+STAT_KEYS = ("received", "forwarded", "lost", "duplicated", "partitioned", "bytes", "errors")
+#: largest datagram read whole (a UDP payload is at most 65 507 bytes over IPv4)
+MAX_DATAGRAM = 65536
+#: longest select() wait [s]: bounds how late a ``stop_event`` or an injected clock is noticed
+POLL = 0.05
+#: most datagrams read from one socket per wake-up, so that due copies are not starved
+BURST = 256
+#: socket buffer asked for [bytes]: bursts of small datagrams must not overflow the kernel queue
+SOCKET_BUFFER = 4 * 1024 * 1024
+
+
+def format_addr(addr):
+    """'HOST:PORT' (IPv6 hosts in brackets) of a (host, port, ...) socket address."""
+    host, port = addr[0], addr[1]
+    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+
+
+def parse_addr(text, *, allow_zero=False):
+    """'HOST:PORT' or '[IPv6]:PORT' -> (host, port); ValueError with a one-line message."""
+    host, sep, port = str(text).rpartition(":")
+    if not sep or not host:
+        raise ValueError(f"expected HOST:PORT (e.g. 127.0.0.1:9000), got {text!r}")
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]
+    elif ":" in host:
+        raise ValueError(f"expected HOST:PORT with an IPv6 host in brackets ([::1]:9000), got {text!r}")
+    try:
+        p = int(port)
+    except ValueError:
+        raise ValueError(f"port of {text!r} must be an integer, got {port!r}") from None
+    lo = 0 if allow_zero else 1
+    if not lo <= p <= 65535:
+        raise ValueError(f"port of {text!r} must be in {lo}..65535, got {p}")
+    return host, p
+
+
+def check_partitions(partitions):
+    """Validate partition windows -> tuple of (t0, t1) floats [s], 0 <= t0 < t1."""
+    out = []
+    for i, w in enumerate(partitions or ()):
+        try:
+            t0, t1 = (float(v) for v in w)
+        except (TypeError, ValueError):
+            raise ValueError(f"partitions[{i}]: expected (t0, t1) in seconds, got {w!r}") from None
+        if not (math.isfinite(t0) and math.isfinite(t1) and 0 <= t0 < t1):
+            raise ValueError(f"partitions[{i}]: need finite 0 <= t0 < t1 [s], got ({t0:g}, {t1:g})")
+        out.append((t0, t1))
+    return tuple(out)
+
+
+def _sockaddr(name, addr, *, family=socket.AF_UNSPEC, passive=False):
+    """(family, sockaddr) of a (host, port) address; OSError naming it if it does not resolve."""
+    try:
+        host, port = addr
+        infos = socket.getaddrinfo(host or None, int(port), family, socket.SOCK_DGRAM, 0,
+                                   socket.AI_PASSIVE if passive else 0)
+    except (TypeError, ValueError):
+        raise ValueError(f"relay {name}: expected a (host, port) address, got {addr!r}") from None
+    except socket.gaierror as exc:
+        raise OSError(exc.errno, f"relay {name}: cannot resolve {format_addr((str(host), port))}: "
+                                 f"{exc.strerror}") from None
+    return infos[0][0], infos[0][4]
+
+
+def _bind(name, addr):
+    family, sa = _sockaddr(name, addr, passive=True)
+    sock = socket.socket(family, socket.SOCK_DGRAM)
+    try:
+        # no SO_REUSEADDR: a second relay (or side) on the same port must fail, not share it
+        for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, opt, SOCKET_BUFFER)
+            except OSError:
+                pass            # the kernel's default buffer still works, only smaller
+        sock.bind(sa)
+        sock.setblocking(False)
+    except OSError as exc:
+        sock.close()
+        raise OSError(exc.errno, f"relay {name}: cannot bind {format_addr(addr)}: "
+                                 f"{exc.strerror or exc}") from None
+    return sock
+
+
+class Relay:
+    """UDP relay applying a scenario's channel model in both directions.
+
+    Sockets are bound on construction (binding an address in use raises ``OSError`` naming the
+    address) and closed by ``close`` or on leaving a ``with`` block.
+
+    Parameters
+    ----------
+    cfg : dict
+        Resolved scenario config (``pspm.scenarios.resolve``); uses ``network.loss``,
+        ``network.duplicate``, ``network.delay`` and, without ``seed``, ``seed``.
+    listen_master, listen_slave : (str, int)
+        Addresses bound for the master's and the slave's datagrams (port 0: any free port, see
+        ``listen_master_addr``).
+    master_addr, slave_addr : (str, int)
+        Where datagrams go: those received on ``listen_master`` to ``slave_addr`` (direction 0,
+        sent from ``listen_slave``), those on ``listen_slave`` to ``master_addr`` (direction 1,
+        sent from ``listen_master``).
+    seed : int or numpy.random.SeedSequence, optional
+        Seed of ``numpy.random.default_rng``; default ``cfg["seed"]``.  Each direction has its
+        own stream, so the fate of the k-th datagram of a direction depends only on the seed.
+    partitions : sequence of (float, float)
+        Windows [t0, t1) [s] since the start of the first ``run`` during which every arriving
+        datagram is dropped.
+    clock : callable
+        Monotonic clock [s] (injected for tests); default ``time.monotonic``.
+    """
+
+    def __init__(self, *, cfg, listen_master, listen_slave, master_addr, slave_addr, seed=None,
+                 partitions=(), clock=time.monotonic):
+        net = cfg["network"]
+        self._spec = load_delay_spec(net["delay"])
+        self._loss = float(net["loss"])
+        self._duplicate = float(net["duplicate"])
+        self.partitions = check_partitions(partitions)
+        self._clock = clock
+        self._rng = np.random.default_rng(cfg["seed"] if seed is None else seed).spawn(2)
+        self._stats = [dict.fromkeys(STAT_KEYS, 0) for _ in DIRECTIONS]
+        self._index = [0, 0]
+        self._queue = []                       # heap of (due [s], tie-break, direction, datagram)
+        self._tie = itertools.count()
+        self._t0 = None
+        self._stop = threading.Event()
+        self._run_lock = threading.Lock()
+        self._socks, self._wake, self._sel = [], [], None
+        try:
+            self._socks = [_bind("listen_master", listen_master)]
+            self._socks.append(_bind("listen_slave", listen_slave))
+            # direction d leaves through the other side's socket, so in that socket's family
+            self._dest = tuple(_sockaddr(name, addr, family=self._socks[1 - d].family)[1]
+                               for d, (name, addr) in enumerate((("slave_addr", slave_addr),
+                                                                 ("master_addr", master_addr))))
+            self._wake = list(socket.socketpair())
+            for s in self._wake:
+                s.setblocking(False)
+            self._sel = selectors.DefaultSelector()
+            for d, s in enumerate(self._socks):
+                self._sel.register(s, selectors.EVENT_READ, d)
+            self._sel.register(self._wake[0], selectors.EVENT_READ, None)
+        except BaseException:
+            self.close()
+            raise
+
+    # -- context manager -------------------------------------------------------------------
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    def close(self):
+        """Stop ``run`` (waiting for it to return) and close every socket; idempotent."""
+        self.stop()
+        with self._run_lock:
+            if self._sel is not None:
+                self._sel.close()
+                self._sel = None
+            for s in self._socks + self._wake:
+                s.close()
+            self._socks, self._wake = [], []
+            self._queue.clear()
+
+    @property
+    def closed(self):
+        """Whether the sockets are closed."""
+        return self._sel is None
+
+    # -- addresses and statistics ----------------------------------------------------------
+    @property
+    def listen_master_addr(self):
+        """(host, port) actually bound for the master's datagrams."""
+        return self._socks[0].getsockname()[:2]
+
+    @property
+    def listen_slave_addr(self):
+        """(host, port) actually bound for the slave's datagrams."""
+        return self._socks[1].getsockname()[:2]
+
+    @property
+    def t0(self):
+        """Clock time [s] at which the first ``run`` started (partitions count from it), or None."""
+        return self._t0
+
+    @property
+    def pending(self):
+        """Copies waiting for their send time."""
+        return len(self._queue)
+
+    def stats(self):
+        """Counts per direction ``"1->2"``, ``"2->1"``.
+
+        Returns
+        -------
+        dict of dict of int
+            ``received`` datagrams and their ``bytes``; ``partitioned`` (dropped by a partition
+            window); ``duplicated`` (datagrams given a second copy); copies ``lost`` and
+            ``forwarded``; ``errors`` (copies the kernel refused to send, failed receives).
+        """
+        return {name: dict(s) for name, s in zip(DIRECTIONS, self._stats, strict=True)}
+
+    # -- the loop --------------------------------------------------------------------------
+    def stop(self):
+        """Make ``run`` return soon, and any later ``run`` at once (safe from another thread or a
+        signal handler)."""
+        self._stop.set()
+        if self._wake:
+            try:
+                self._wake[1].send(b"\0")
+            except OSError:
+                pass            # wake-up already pending (buffer full) or socket closing
+
+    def run(self, duration=None, stop_event=None):
+        """Relay until ``duration`` [s] of the clock has passed, ``stop_event`` is set or
+        ``stop`` is called.  Copies still in flight stay queued for a later ``run``.
+
+        Parameters
+        ----------
+        duration : float, optional
+            Seconds to run; default until stopped.
+        stop_event : threading.Event, optional
+            Stops the relay when set (checked at least every ``POLL`` s).
+        """
+        if not self._run_lock.acquire(blocking=False):
+            raise RuntimeError("Relay.run is already running")
+        try:
+            if self._sel is None:
+                raise ValueError("relay is closed")
+            now = self._clock()
+            if self._t0 is None:
+                self._t0 = now
+            end = None if duration is None else now + float(duration)
+            while not self._stop.is_set() and not (stop_event is not None and stop_event.is_set()):
+                now = self._clock()
+                self._send_due(now)
+                if end is not None and now >= end:
+                    break
+                timeout = POLL
+                if self._queue:
+                    timeout = min(timeout, self._queue[0][0] - now)
+                if end is not None:
+                    timeout = min(timeout, end - now)
+                for key, _ in self._sel.select(max(timeout, 0.0)):
+                    if key.data is None:
+                        self._drain_wake()
+                    else:
+                        self._receive(key.data)
+        finally:
+            self._run_lock.release()
+
+    def _drain_wake(self):
+        try:
+            while self._wake[0].recv(4096):
+                pass
+        except OSError:
+            pass
+
+    def _receive(self, d):
+        sock, st = self._socks[d], self._stats[d]
+        for _ in range(BURST):
+            try:
+                data, _ = sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:         # e.g. an ICMP error queued on the socket: not a datagram
+                st["errors"] += 1
+                return
+            self._admit(d, data, self._clock())
+
+    def _admit(self, d, data, t):
+        st = self._stats[d]
+        seq = self._index[d]
+        self._index[d] += 1
+        st["received"] += 1
+        st["bytes"] += len(data)
+        age = t - self._t0
+        if any(t0 <= age < t1 for t0, t1 in self.partitions):
+            st["partitioned"] += 1
+            return
+        _, delays, lost = draw_copies(self._rng[d], [seq], delay_spec=self._spec, loss=self._loss,
+                                      duplicate=self._duplicate, direction=d)
+        st["duplicated"] += len(delays) - 1
+        st["lost"] += int(lost.sum())
+        for delay in delays[~lost]:
+            heapq.heappush(self._queue, (t + float(delay), next(self._tie), d, data))
+
+    def _send_due(self, now):
+        q = self._queue
+        while q and q[0][0] <= now:
+            _, _, d, data = heapq.heappop(q)
+            try:
+                self._socks[1 - d].sendto(data, self._dest[d])
+                self._stats[d]["forwarded"] += 1
+            except OSError:         # full send buffer, unreachable peer, too large for the path
+                self._stats[d]["errors"] += 1
+
+
+# -- command line ----------------------------------------------------------------------------
+def _addr_arg(allow_zero):
+    def parse(text):
+        try:
+            return parse_addr(text, allow_zero=allow_zero)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    parse.__name__ = "HOST:PORT"
+    return parse
+
+
+def _partition_arg(text):
+    t0, sep, t1 = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        return check_partitions([(float(t0), float(t1))])[0]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected T0:T1 in seconds with 0 <= T0 < T1, got {text!r}") \
+            from None
+
+
+def _duration_arg(text):
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected a duration > 0 s, got {text!r}")
+    return v
+
+
+def _parser():
+    p = argparse.ArgumentParser(
+        prog="pspm relay",
+        description="UDP relay applying a scenario's network model (delay, loss, duplication: the "
+                    "simulator's channel code) to real datagrams in both directions.")
+    p.add_argument("--config", required=True, metavar="SCENARIO",
+                   help="scenario name (see `pspm list`) or path to a TOML file")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+                   help="override a config key with a TOML value, e.g. network.loss=0.1")
+    p.add_argument("--seed", type=int, default=None, help="seed of the relay's randomness")
+    p.add_argument("--listen-master", required=True, type=_addr_arg(True), metavar="HOST:PORT",
+                   help="address the master sends to")
+    p.add_argument("--listen-slave", required=True, type=_addr_arg(True), metavar="HOST:PORT",
+                   help="address the slave sends to")
+    p.add_argument("--master", required=True, type=_addr_arg(False), metavar="HOST:PORT",
+                   help="master's address (slave -> master datagrams go there)")
+    p.add_argument("--slave", required=True, type=_addr_arg(False), metavar="HOST:PORT",
+                   help="slave's address (master -> slave datagrams go there)")
+    p.add_argument("--duration", type=_duration_arg, default=None, metavar="S",
+                   help="stop after S seconds (default: until SIGINT/SIGTERM)")
+    p.add_argument("--partition", action="append", default=[], type=_partition_arg, metavar="T0:T1",
+                   help="drop every datagram arriving between T0 and T1 s after start (repeatable)")
+    p.add_argument("--stats", metavar="FILE", default=None, help="write the counts as JSON on exit")
+    return p
+
+
+def _write_stats(path, doc):
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def _err(msg):
+    print(f"pspm relay: error: {msg}", file=sys.stderr)
+
+
+def relay_main(argv=None):
+    """``pspm relay ...``: run the relay until ``--duration`` or SIGINT/SIGTERM.
+
+    Returns
+    -------
+    int
+        0 after a clean stop (sockets closed, ``--stats`` written), 2 on bad input (arguments,
+        config, delay trace), 1 if an address cannot be bound or the stats file cannot be written.
+    """
+    try:
+        a = _parser().parse_args(argv)
+    except SystemExit as exc:           # argparse has printed usage and a one-line error
+        return exc.code if isinstance(exc.code, int) else 2
+    stop = threading.Event()
+    relays = []
+
+    def on_signal(signum, frame):
+        stop.set()
+        for r in relays:
+            r.stop()
+
+    old = {}
+    # installed before anything slow, so that an early SIGTERM still ends in a clean exit 0
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, on_signal)
+    try:
+        return _relay_main(a, stop, relays)
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+
+def _relay_main(a, stop, relays):
+    from pspm.scenarios import ConfigError, resolve
+
+    if a.stats is not None and not Path(a.stats).resolve().parent.is_dir():
+        _err(f"--stats {a.stats!r}: directory {str(Path(a.stats).resolve().parent)!r} does not exist")
+        return 2
+    try:
+        cfg = resolve(a.config, a.overrides, seed=a.seed)
+        relay = Relay(cfg=cfg, listen_master=a.listen_master, listen_slave=a.listen_slave,
+                      master_addr=a.master, slave_addr=a.slave, partitions=a.partition)
+    except (ConfigError, ValueError) as exc:        # ValueError: a delay trace that does not parse
+        _err(exc)
+        return 2
+    except OSError as exc:
+        _err(exc.strerror or exc)
+        return 1
+    with relay:
+        relays.append(relay)
+        net, d = cfg["network"], cfg["network"]["delay"]
+        doc = {"scenario": cfg["name"], "seed": cfg["seed"],
+               "listen_master": format_addr(relay.listen_master_addr),
+               "listen_slave": format_addr(relay.listen_slave_addr),
+               "master": format_addr(a.master), "slave": format_addr(a.slave),
+               "partitions": [list(w) for w in relay.partitions]}
+        delay = (f"trace {d['file']}" if d["kind"] == "trace"
+                 else f"{d['kind']} {1e3 * d['min']:g}..{1e3 * d['max']:g} ms")
+        print(f"pspm relay: master -> {doc['listen_master']} -> slave {doc['slave']}; "
+              f"slave -> {doc['listen_slave']} -> master {doc['master']}; "
+              f"{cfg['name']}: delay {delay}, loss {net['loss']:g}, duplicate {net['duplicate']:g}",
+              file=sys.stderr, flush=True)
+        t_start = time.monotonic()
+        relay.run(duration=a.duration, stop_event=stop)
+        doc.update(elapsed=time.monotonic() - t_start, pending=relay.pending, stats=relay.stats())
+    if a.stats is not None:
+        try:
+            _write_stats(a.stats, doc)
+        except OSError as exc:
+            _err(f"--stats {a.stats!r}: {exc.strerror or exc}")
+            return 1
+    return 0
+
+if __name__ == "__main__":
+    sys.exit(relay_main())

@@ -1,0 +1,376 @@
+"""One side of a real networked teleoperator: a soft real-time servo loop over UDP.
+
+Each servo tick (period Ts = 1 / servo_rate on the host's monotonic clock): read the device,
+take the datagrams that arrived (decoded and verified by ``wire``, judged by the ``Receiver``),
+run a PSPM event with the core's ``modulate`` (one per accepted packet, or one per network
+period with the IIR), send a packet every network period, command the control (2), log.  The
+loop sleeps, then spins for the last fraction of a period.  A simulated device keeps its
+physics exact across a host stall (the missed ticks are run back to back in simulated time); a
+real device skips the missed ticks.  Deadline misses are counted either way.
+
+The output directory is the run contract of one side alone: summary.json (``"side"``),
+servo.csv with only this side's columns and ``t`` on the host clock, events.csv with its events.
+"""
+import json
+import os
+import signal
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pspm.core.pspm import DMIN_SAMPLES, dmin_range, interval_reset, interval_track, modulate
+from pspm.network.channel import ACCEPT
+from pspm.network.iir import iir_alpha, iir_step
+from pspm.runtime import wire
+from pspm.runtime.devices import DEVICES, SIDE_NAMES
+from pspm.runtime.receiver import Receiver
+from pspm.sim.output import EVENT_AXES, EVENT_EXTRA, EVENT_SCALARS, SERVO_AXES, axis_names, write_csv, write_json
+from pspm.sim.run import axes
+
+SPIN = 0.3e-3          # spin (busy-wait) for the last 0.3 ms before a deadline [s]
+
+
+class _Table:
+    """Rows of floats appended one at a time into a growing array."""
+
+    def __init__(self, cols, cap=4096):
+        self.cols, self.n = list(cols), 0
+        self.a = np.zeros((cap, len(cols)))
+
+    def row(self):
+        if self.n == len(self.a):
+            self.a = np.concatenate([self.a, np.zeros_like(self.a)])
+        r = self.a[self.n]
+        self.n += 1
+        return r
+
+    def data(self):
+        return self.a[:self.n]
+
+
+def parse_hostport(text, what):
+    """'HOST:PORT' -> (host, port), with a one-line error naming ``what``."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ValueError(f"{what}: expected HOST:PORT, got {text!r}")
+    return host.strip("[]"), int(port)
+
+
+class Side:
+    """One side's servo loop (a context manager: the socket and the device always close).
+
+    Parameters
+    ----------
+    cfg : dict
+        Resolved scenario config (the run lasts ``duration``).
+    side : int
+        1 (master) or 2 (slave).
+    bind, peer : (str, int)
+        Local address to bind and the peer's (or the relay's) address.
+    key : bytes
+        HMAC key of the datagrams.
+    device : str or object
+        Backend name in ``DEVICES`` or a device object.
+    clock, sleep : callables
+        Injected time source [s] (host monotonic) and sleep, for tests.
+    """
+
+    def __init__(self, cfg, side, *, bind, peer, key, device="sim", clock=time.monotonic, sleep=time.sleep):
+        self.cfg, self.side, self.key = cfg, side, key
+        self.name = SIDE_NAMES[side]
+        sc = cfg[self.name]
+        n = self.n = cfg["dof"]
+        self.K, self.B = axes(sc["K"], n), axes(sc["B"], n)
+        self.Ebar = float(sc["Ebar"])
+        p = cfg["pspm"]
+        self.enabled, self.iir, self.echo = p["enabled"], p["iir"], p["echo"]
+        self.dmin_mode = DMIN_SAMPLES if p["dmin"] == "samples" else 0
+        self.E = float(sc["E0"]) if self.enabled else 0.0
+        self.Ts = 1.0 / cfg["servo_rate"]
+        self.period_ticks = int(round(cfg["network"]["period"] / self.Ts))
+        self.alpha = iir_alpha(p["iir_cutoff"], cfg["network"]["period"])
+        other = cfg[SIDE_NAMES[3 - side]]
+        # no packet may carry more than the sender's whole reservoir ceiling plus what it can
+        # harvest in one period: anything above is forged or broken, never credited
+        self.dE_cap = 10.0 * max(float(other["Ebar"]), 1e-6)
+        self.clock, self.sleep = clock, sleep
+        self.dev = DEVICES[device](cfg, side) if isinstance(device, str) else device
+        self.sock = socket.socket(socket.AF_INET6 if ":" in bind[0] else socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind(bind)
+        except OSError as exc:
+            self.sock.close()
+            raise OSError(f"cannot bind {bind[0]}:{bind[1]}: {exc.strerror or exc}") from None
+        self.sock.setblocking(False)
+        self.peer = peer
+        self.session = int.from_bytes(os.urandom(8), "little")
+        self.receiver = Receiver()
+        self.decode_stats = wire.DecodeStats()
+        self.stop = False
+        cols = ["t"]
+        for c in SERVO_AXES:
+            cols += axis_names(f"{c}{side}", n)
+        cols += [f"E{side}", f"ke{side}"]
+        self.servo = _Table(cols, cap=int(cfg["duration"] / self.Ts) + 16)
+        ecols = ["side", "k", "t", *EVENT_SCALARS]
+        for c in EVENT_AXES:
+            ecols += axis_names(c, n)
+        ecols += list(EVENT_EXTRA)
+        self.events = _Table(ecols)
+        self.send_errors = 0
+        self.sent = 0
+        self.delays = []
+        self.periods = []
+        self.misses = 0
+        self.skipped = 0
+        self.pending = []         # decoded packets not yet due (sent after the current tick time)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def close(self):
+        try:
+            self.sock.close()
+        finally:
+            self.dev.close()
+
+    def _warm_up(self):
+        """Load (or compile) the core's compiled functions before the clock starts: a first
+        call inside the loop would stall it for a second or more."""
+        n = self.n
+        a, b = np.zeros(n), np.ones(n)
+        modulate(b, a, a, self.K, 0.0, 0.0, 0.0, 1.0, True, np.zeros(n))
+        dmin_range(self.B, b, a, 1.0)
+        interval_track(a, b, self.B, 1.0, b.copy(), a.copy())
+        interval_reset(a, a.copy(), a.copy())
+        iir_step(a.copy(), b, 0.5)
+        warm = getattr(self.dev, "warm_up", None)
+        if warm is not None:
+            warm()
+        wire.decode(self.key, wire.encode(self.key, wire.Packet(0, 0, 0.0, tuple(a), 0.0)), dof=n, dE_cap=1.0)
+
+    def _sat_work(self):
+        # energy a saturated actuator put in beyond (2): the reservoir pays it (sim devices
+        # know it; a real device's manufacturer saturation is not observable here)
+        take = getattr(self.dev, "take_sat_work", None)
+        return take() if take is not None else 0.0
+
+    def _dissipation(self):
+        d = getattr(self.dev, "dissipation", None)
+        if d is None:
+            return float("nan")
+        self.dev.dissipation = 0.0
+        return d
+
+    # -- network ---------------------------------------------------------------------------
+    def _drain(self, now):
+        while True:
+            try:
+                data, _ = self.sock.recvfrom(2048)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:          # e.g. ICMP port unreachable reported on a UDP socket
+                continue
+            pkt, reason = wire.decode(self.key, data, dof=self.n, dE_cap=self.dE_cap)
+            self.decode_stats.count(reason)
+            if pkt is not None:
+                self.delays.append(now - pkt.t_send)
+                self.pending.append(pkt)
+
+    def _send(self, t, x, dE):
+        data = wire.encode(self.key, wire.Packet(session=self.session, seq=self.sent, t_send=t,
+                                                 x=tuple(float(q) for q in x), dE=dE))
+        self.sent += 1
+        try:
+            self.sock.sendto(data, self.peer)
+        except OSError:              # peer absent (ICMP refused), buffer full: the packet is lost
+            self.send_errors += 1
+
+    # -- the loop --------------------------------------------------------------------------
+    def run(self, *, duration=None, progress=None):
+        """Run the servo loop for ``duration`` [s] (default: the scenario's) or until ``stop``."""
+        n, K, B, Ts = self.n, self.K, self.B, self.Ts
+        duration = self.cfg["duration"] if duration is None else duration
+        dev = self.dev
+        self._warm_up()
+        dev.start()
+        x, v, f = dev.read()
+        ybar, y, ylatest, z = x.copy(), x.copy(), x.copy(), x.copy()
+        x0 = x.copy()
+        xmax, xmin, x_prev = x.copy(), x.copy(), x.copy()
+        acc_s, t_prev, pend_in, pend_out, k_ev = 0.0, None, 0.0, 0.0, 0
+        started = False
+        ynew, ybn = np.zeros(n), np.zeros(n)
+        t0 = self.clock()
+        n_ticks = int(round(duration / Ts)) + 1
+        it, last_wall, next_progress = 0, None, t0
+        d_true = 0.0
+        while it < n_ticks and not self.stop:
+            t = t0 + it * Ts
+            now = self.clock()
+            if now < t:                          # sleep, then spin for the last fraction
+                if t - now > SPIN:
+                    self.sleep(t - now - SPIN)
+                while self.clock() < t:
+                    pass
+                now = self.clock()
+            if last_wall is not None:
+                self.periods.append(now - last_wall)
+            last_wall = now
+            if now - t > Ts:
+                self.misses += 1
+                if not dev.simulated:            # a real device: skip the missed ticks
+                    skip = int((now - t) / Ts)
+                    self.skipped += skip
+                    it += skip
+                    t = t0 + it * Ts
+            if t_prev is None:
+                t_prev = t
+            x, v, f = dev.read()
+            if it > 0:
+                acc_s += interval_track(x, x_prev, B, Ts, xmax, xmin)
+            x_prev[:] = x
+            # -- receive: packets due by this tick's time (causality on the shared host clock)
+            self._drain(now)
+            got = False
+            keep = []
+            for pkt in self.pending:
+                if pkt.t_send > t:
+                    keep.append(pkt)
+                    continue
+                code, credit = self.receiver.offer(pkt)
+                pend_in += credit
+                if code == ACCEPT:
+                    ylatest[:] = pkt.x
+                    got = True
+            self.pending = keep
+            if got:
+                if self.iir and not started:
+                    z[:] = x0
+                started = True
+            event = False
+            if self.iir:
+                if started and it % self.period_ticks == 0:
+                    iir_step(z, ylatest, self.alpha)
+                    ynew[:] = z
+                    event = True
+            elif got:
+                ynew[:] = ylatest
+                event = True
+            if event:
+                Dr = dmin_range(B, xmax, xmin, t - t_prev) if t > t_prev else 0.0   # eq. (5)
+                Dmin = (acc_s if self.dmin_mode == DMIN_SAMPLES else Dr) - self._sat_work()
+                r = self.events.row()
+                E_prev = self.E
+                ybp = ybar.copy()
+                if self.enabled:
+                    dEy = pend_in
+                    self.E, dEx, dEd, dP = modulate(ynew, x, ybar, K, E_prev, dEy, Dmin, self.Ebar, self.echo, ybn)
+                    ybar[:] = ybn
+                else:
+                    dEy = Dmin = dEx = dEd = E_prev = 0.0
+                    P0 = 0.5 * float(np.sum(K * (x - ybar) ** 2))
+                    ybar[:] = ynew
+                    dP = 0.5 * float(np.sum(K * (x - ybar) ** 2)) - P0
+                k_ev += 1
+                pend_in = 0.0
+                pend_out += dEx
+                y[:] = ynew
+                r[:3] = (self.side, k_ev, t)
+                r[3:10] = (E_prev, dEy, Dmin, dP, self.E, dEx, dEd)
+                r[10:10 + 4 * n] = np.concatenate([x, ynew, ybp, ybar])
+                r[10 + 4 * n:] = (Dr, acc_s, self._dissipation())
+                interval_reset(x, xmax, xmin)
+                acc_s, t_prev = 0.0, t
+            if it % self.period_ticks == 0:
+                self._send(t, x, pend_out)
+                pend_out = 0.0
+            tau = -B * v - K * (x - ybar)                       # control (2)
+            dev.command(tau)
+            r = self.servo.row()
+            r[0] = t
+            r[1:1 + 6 * n] = np.concatenate([x, v, f, tau, y, ybar])
+            r[1 + 6 * n] = self.E
+            r[2 + 6 * n] = dev.kinetic_energy()
+            if dev.simulated:
+                dev.advance()
+            if progress is not None and now >= next_progress:
+                progress(self, t - t0)
+                next_progress = now + 0.5
+            it += 1
+        return self.metrics(self.clock() - t0)
+
+    def metrics(self, wall):
+        per = np.asarray(self.periods) if self.periods else np.zeros(1)
+        d = np.asarray(self.delays) if self.delays else np.zeros(0)
+        ev = self.events.data()
+        m = {"side": self.side, "wall_seconds": wall, "ticks": int(self.servo.n), "events": int(self.events.n),
+             "servo_period_p50": float(np.percentile(per, 50)), "servo_period_p99": float(np.percentile(per, 99)),
+             "servo_period_max": float(per.max()), "deadline_misses": int(self.misses),
+             "ticks_skipped": int(self.skipped), "packets_sent": int(self.sent), "send_errors": int(self.send_errors),
+             "decode": self.decode_stats.as_dict(), "receiver": self.receiver.stats(),
+             "one_way_delay_mean": float(d.mean()) if len(d) else None,
+             "one_way_delay_p50": float(np.percentile(d, 50)) if len(d) else None,
+             "one_way_delay_p99": float(np.percentile(d, 99)) if len(d) else None,
+             "one_way_delay_max": float(d.max()) if len(d) else None,
+             "energy_sent": float(ev[:, 8].sum()) if len(ev) else 0.0,
+             "energy_received": float(ev[:, 4].sum()) if len(ev) else 0.0,
+             "energy_discarded": float(ev[:, 9].sum()) if len(ev) else 0.0,
+             "session": f"{self.session:016x}"}
+        acc = m["receiver"].get("accepted", 0)
+        m["accepted_fraction"] = acc / max(1, m["decode"].get("ok", 0))
+        return m
+
+    def write(self, out, metrics):
+        """Write the per-side run directory (summary.json, servo.csv, events.csv)."""
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        write_csv(out / "servo.csv", self.servo.cols, self.servo.data())
+        write_csv(out / "events.csv", self.events.cols, self.events.data())
+        write_json(out / "summary.json", {"scenario": self.cfg["name"], "side": self.side, "config": self.cfg,
+                                          "metrics": metrics})
+
+
+def write_progress(path, side, elapsed):
+    """Atomically write a one-line progress record of a running side (read by ``pspm teleop``)."""
+    rec = side.receiver.stats()
+    tmp = Path(str(path) + ".tmp")
+    tmp.write_text(json.dumps({"elapsed": elapsed, "sent": side.sent, "accepted": rec.get("accepted", 0),
+                               "arrived": side.decode_stats.as_dict().get("ok", 0), "E": side.E,
+                               "misses": side.misses}))
+    os.replace(tmp, path)
+
+
+def side_main(args):
+    """``pspm side master|slave ...``: returns the exit code."""
+    from pspm.scenarios import resolve
+
+    cfg = resolve(args.scenario, args.set, seed=args.seed)
+    side = 1 if args.role == "master" else 2
+    bind = parse_hostport(args.bind, "--bind")
+    peer = parse_hostport(args.peer, "--peer")
+    key = wire.load_key(args.key_file, os.environ)
+    if key is None:
+        if not args.insecure:
+            raise ValueError("no key: give --key-file FILE or PSPM_KEY (or --insecure on loopback only)")
+        wire.check_insecure_allowed(bind[0], peer[0])
+        key = wire.INSECURE_KEY
+    out = Path(args.out)
+    with Side(cfg, side, bind=bind, peer=peer, key=key, device=args.device) as s:
+        def stop(signum, frame):
+            s.stop = True
+        old = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            prog = (lambda side_, el: write_progress(out / "progress.json", side_, el)) if args.progress else None
+            m = s.run(duration=args.duration, progress=prog)
+            s.write(out, m)
+        finally:
+            for sig, h in old.items():
+                signal.signal(sig, h)
+    return 0

@@ -1,0 +1,163 @@
+"""``pspm teleop``: slave, relay and master as three processes on loopback, in real time.
+
+A fresh random key (passed to the children in ``PSPM_KEY``, never written to disk), free
+loopback ports, the scenario's operator script as the human on the simulated master; a progress
+line while it runs; then the two per-side run directories ``DIR/master``, ``DIR/slave``, the
+relay's statistics, ``DIR/summary.json`` for the pair and one ``DIR/figure.png``.
+"""
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pspm.sim.output import SERVO_AXES, read_csv, write_json
+from pspm.sim.run import Result
+
+
+def free_ports(n, host="127.0.0.1"):
+    """n distinct free UDP ports on host (bound, read, released)."""
+    socks = []
+    try:
+        for _ in range(n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind((host, 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def _load_side(d):
+    summ = json.loads((d / "summary.json").read_text())
+    return summ, read_csv(d / "servo.csv"), read_csv(d / "events.csv")
+
+
+def merge(out, cfg):
+    """A two-sided ``Result`` from the per-side directories: the master's time base (from 0),
+    the slave's servo columns interpolated onto it (for the figure and the pair's summary)."""
+    out = Path(out)
+    n = cfg["dof"]
+    sides = [_load_side(out / name) for name in ("master", "slave")]
+    t_m = sides[0][1]["t"]
+    t0 = t_m[0]
+    t = t_m - t0
+    servo = {c: np.zeros((2, len(t), n)) for c in SERVO_AXES}
+    servo.update(E=np.zeros((2, len(t))), ke=np.zeros((2, len(t))))
+    events = []
+    for s, (summ, sv, ev) in enumerate(sides):
+        ts = sv["t"] - t0
+        for c in SERVO_AXES:
+            for j in range(n):
+                col = f"{c}{s + 1}" if n == 1 else f"{c}{s + 1}_{j}"
+                servo[c][s, :, j] = np.interp(t, ts, sv[col])
+        servo["E"][s] = np.interp(t, ts, sv[f"E{s + 1}"])
+        servo["ke"][s] = np.interp(t, ts, sv[f"ke{s + 1}"])
+        e = {c: ev[c] for c in ("k", "E_prev", "dEy", "Dmin_prev", "dP", "E", "dEx", "dEd", "Dmin_range",
+                                "Dmin_samples", "D")}
+        e["t"] = ev["t"] - t0
+        for c in ("x", "y", "ybar_prev", "ybar"):
+            e[c] = np.stack([ev[c] if n == 1 else ev[f"{c}_{j}"] for j in range(n)], axis=1) if len(ev["t"]) \
+                else np.zeros((0, n))
+        events.append(e)
+    net = {}
+    for d, (snd, rcv) in (("1->2", (0, 1)), ("2->1", (1, 0))):
+        ms, mr = sides[snd][0]["metrics"], sides[rcv][0]["metrics"]
+        rec = mr["receiver"]
+        acc = rec.get("accepted", 0)
+        net[d] = dict(sent=ms["packets_sent"], arrived=mr["decode"].get("ok", 0), accepted=acc,
+                      stale=rec.get("stale", 0), duplicates=rec.get("duplicates", 0),
+                      lost=max(0, ms["packets_sent"] - mr["decode"].get("ok", 0)),
+                      accepted_fraction=acc / max(1, ms["packets_sent"]),
+                      mean_accepted_interval=(float(np.mean(np.diff(events[rcv]["t"])))
+                                              if len(events[rcv]["t"]) > 1 else None),
+                      rejected={k: v for k, v in mr["decode"].items() if k != "ok"})
+    return Result(config=cfg, t=t, servo=servo, events=events, network=net,
+                  saturated_ticks=[0, 0], sent_dE=np.zeros((2, 0))), [s[0] for s in sides]
+
+
+def _progress_line(out, t_total):
+    parts = []
+    for name in ("master", "slave"):
+        p = Path(out) / name / "progress.json"
+        try:
+            r = json.loads(p.read_text())
+        except (OSError, ValueError):
+            parts.append(f"{name}: waiting")
+            continue
+        frac = r["accepted"] / max(1, r["arrived"])
+        parts.append(f"{name}: {r['elapsed']:5.1f}/{t_total:g} s, sent {r['sent']}, arrived {r['arrived']}, "
+                     f"accepted {100 * frac:4.1f} %, E {r['E']:.4f} J")
+    return " | ".join(parts)
+
+
+def teleop(scenario, out, *, overrides=(), seed=None, partitions=(), plot=True, quiet=False,
+           python=sys.executable):
+    """Run master, relay and slave; returns (merged Result, pair summary dict)."""
+    from pspm.scenarios import resolve
+
+    cfg = resolve(scenario, overrides, seed=seed)            # bad input fails here, before any process
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    p_master, p_slave, r_master, r_slave = free_ports(4)
+    env = dict(os.environ, PSPM_KEY=os.urandom(32).hex(), PYTHONUNBUFFERED="1")
+    sets = [a for o in overrides for a in ("--set", o)]
+    if seed is not None:
+        sets += ["--seed", str(seed)]
+    loop = "127.0.0.1"
+    side = lambda role, bind, peer: [python, "-m", "pspm", "side", role, str(scenario), "--bind", f"{loop}:{bind}",
+                                     "--peer", f"{loop}:{peer}", "--out", str(out / role), "--progress", *sets]
+    relay = [python, "-m", "pspm", "relay", "--config", str(scenario), *sets,
+             "--listen-master", f"{loop}:{r_master}", "--listen-slave", f"{loop}:{r_slave}",
+             "--master", f"{loop}:{p_master}", "--slave", f"{loop}:{p_slave}", "--stats", str(out / "relay.json")]
+    for t0, t1 in partitions:
+        relay += ["--partition", f"{t0}:{t1}"]
+    for role in ("master", "slave"):
+        (out / role / "progress.json").unlink(missing_ok=True)
+    procs = {}
+    try:
+        procs["relay"] = subprocess.Popen(relay, env=env)
+        procs["slave"] = subprocess.Popen(side("slave", p_slave, r_slave), env=env)
+        procs["master"] = subprocess.Popen(side("master", p_master, r_master), env=env)
+        deadline = time.monotonic() + cfg["duration"] + 60.0
+        while any(procs[r].poll() is None for r in ("master", "slave")):
+            if time.monotonic() > deadline:
+                raise RuntimeError("teleop: the sides did not finish in time")
+            if not quiet:
+                print("\r" + _progress_line(out, cfg["duration"]), end="", flush=True)
+            time.sleep(1.0)
+        if not quiet:
+            print("\r" + _progress_line(out, cfg["duration"]))
+    finally:
+        for r in ("master", "slave", "relay"):
+            p = procs.get(r)
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for r, p in procs.items():
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    codes = {r: p.returncode for r, p in procs.items()}
+    bad = {r: c for r, c in codes.items() if r != "relay" and c != 0}
+    if bad:
+        raise RuntimeError(f"teleop: side process failed: {bad}")
+    res, summaries = merge(out, cfg)
+    from pspm.analysis import compute_metrics
+
+    metrics = compute_metrics(res)
+    relay_stats = json.loads((out / "relay.json").read_text()) if (out / "relay.json").exists() else None
+    pair = {"scenario": cfg["name"], "layout": "per-side", "config": cfg, "metrics": metrics,
+            "sides": {"master": summaries[0]["metrics"], "slave": summaries[1]["metrics"]}, "relay": relay_stats}
+    write_json(out / "summary.json", pair)
+    if plot:
+        from pspm.plotting import plot_run
+
+        plot_run(res, out / "figure.png", title=f"{cfg['name']} over UDP (real time): {cfg['description']}")
+    return res, pair
