@@ -4,7 +4,8 @@ The real-time factor is simulated seconds per wall second of ``engine.run_loop``
 off, best of ``repeat`` runs after a warm-up (this machine stalls at random, so the best run is
 the honest figure of the code).  The cold start is a fresh interpreter's time from start to the
 end of its first core run: imports, numba cache load (a compile where there is no cache) and
-the run.
+the run.  The UDP figure is the loopback round trip of one datagram each way through the
+runtime's wire format (encode, HMAC, sendto, recvfrom, decode, verify).
 """
 import subprocess
 import sys
@@ -34,8 +35,10 @@ def cold_start(name):
     return inner, time.perf_counter() - t0
 
 
-def bench(repeat=5, names=BENCH_SCENARIOS):
-    """{name: {realtime_factor, core_seconds, cold_start_seconds, simulated_seconds}}."""
+def bench(repeat=5, names=BENCH_SCENARIOS, udp=True):
+    """{name: {realtime_factor, core_seconds, cold_start_seconds, simulated_seconds}} and, with
+    ``udp``, ``udp_loopback``: the round trip of a packet through encode, MAC, socket, decode and
+    verify on loopback (p50, p99 [us])."""
     res = {}
     for name in names:
         cfg = resolve(name)
@@ -50,4 +53,8 @@ def bench(repeat=5, names=BENCH_SCENARIOS):
         res[name] = dict(simulated_seconds=cfg["duration"], core_seconds=best,
                          realtime_factor=cfg["duration"] / best, cold_start_seconds=inner,
                          cold_start_process_seconds=whole)
+    if udp:
+        from pspm.runtime.wire import loopback_roundtrip
+
+        res["udp_loopback"] = loopback_roundtrip(n=2000)
     return res

@@ -82,6 +82,10 @@ def _cmd_bench(a):
         print(json.dumps(res))
     else:
         for name, r in res.items():
+            if name == "udp_loopback":
+                print(f"{'udp':<12} loopback round trip (encode, HMAC, socket, decode, verify, both ways): "
+                      f"p50 {r['roundtrip_us_p50']:.0f} us, p99 {r['roundtrip_us_p99']:.0f} us over {r['n']}")
+                continue
             print(f"{name:<12} {r['simulated_seconds']:>7g} s simulated in {1e3 * r['core_seconds']:.1f} ms "
                   f"core -> {r['realtime_factor']:.0f}x real time; cold start {r['cold_start_seconds']:.2f} s")
     return 0
