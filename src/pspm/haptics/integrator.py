@@ -140,7 +140,7 @@ def proxy_step_wall(M2, B2, K2, ybar, x0, v0, T, f_ext, w_side, w_x, w_K, w_B):
       e = (beta - w_K p0) / (a + w_K/2 + c).  Otherwise the step leaves the wall: e solves
       a e^2 - (beta + c p0) e - w_K p0^2 / 2 = 0, roots of opposite signs, take the negative one.
     Then the no-pull clamp: max(0, .) is non-decreasing too, so if the unclamped root has
-    r + c l >= 0 it is the root; else (possible only with w_B > 0 while leaving) the root is
+    r + c l >= 0 it is the root; else (possible only with w_B > 0, moving outward) the root is
     the force-free e = beta / a.  The quadratics are solved with the cancellation-free root
     formula.  The wall force returned is then evaluated from the final positions (so it is the
     exact secant of the positions returned, to round-off), and v1 from the 2nd line of (7).
@@ -212,9 +212,7 @@ def proxy_step_wall(M2, B2, K2, ybar, x0, v0, T, f_ext, w_side, w_x, w_K, w_B):
     # Evaluate the wall force from the positions actually returned: exact discrete gradient.
     e1 = s * (x1 - x0)
     p1 = s * (x1 - w_x)
-    W = _wall_push(p0, p1, e1, k, c)
-    if W < 0.0:
-        W = 0.0
+    W = max(_wall_push(p0, p1, e1, k, c), 0.0)     # the wall never pulls
     f = f_ext - s * W
     v1 = 2.0 * (x1 - x0) / T - v0                 # eq. (7), 2nd line
     return x1, v1, f
