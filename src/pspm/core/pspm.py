@@ -79,9 +79,9 @@ def project_rootfind(y, x, K, c, out):
             lo = lam
         else:
             hi = lam
-        if dg == 0.0:
-            break
-        new = lam - g / dg
+        # Newton step; bisection where it leaves the bracket or the derivative underflows
+        # (a budget c tiny against Q(y) makes (1 + lam K)^-3 underflow)
+        new = lam - g / dg if dg != 0.0 else 0.5 * (lo + hi)
         if not (lo <= new <= hi):
             new = 0.5 * (lo + hi)
         if abs(new - lam) <= 1e-15 * max(abs(new), 1e-300) or hi - lo <= 1e-15 * hi:
@@ -184,6 +184,26 @@ def modulate(y, x, ybar_prev, K, E_prev, dEy, Dmin_prev, Ebar, echo, ybar):
         dEx = over - dEd
         E = Ebar
     return E, dEx, dEd, dP
+
+
+@njit(cache=True)
+def pay_charge(charge, E_prev, dEy, Dmin_prev, x, ybar_prev, K):
+    """The part of an energy charge [J] that an event can pay (Algorithm 1 with a debt).
+
+    A charge is energy the drivers know was put into the system outside (2), e.g. by a
+    saturated actuator.  The event pays it out of D_min: at most what the reservoir, the
+    energy received and the coupling spring hold together, so that (4) stays feasible
+    (ybar = x at worst) and E(k) >= 0; the rest stays a debt for the next events.
+
+    Returns
+    -------
+    float
+        The amount paid, 0 <= paid <= charge [J]; the event then uses D_min(k-1) - paid.
+    """
+    if charge <= 0.0:
+        return 0.0
+    avail = E_prev + dEy + Dmin_prev + spring_energy(x, ybar_prev, K)
+    return min(charge, max(avail, 0.0))
 
 
 @njit(cache=True)

@@ -41,15 +41,22 @@ def read_trace(path):
     """Read a delay trace: one delay [s] per line, or two comma-separated columns
     (master->slave, slave->master); ``#`` starts a comment.  Used cyclically per packet."""
     rows = []
-    for line in Path(path).read_text().splitlines():
+    try:
+        text = Path(path).read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: cannot read: {exc}") from None
+    for i, line in enumerate(text.splitlines(), 1):
         line = line.split("#", 1)[0].strip()
         if line:
-            rows.append([float(v) for v in line.replace(",", " ").split()])
+            try:
+                rows.append([float(v) for v in line.replace(",", " ").split()])
+            except ValueError:
+                raise ValueError(f"{path} line {i}: expected numbers [s], got {line[:40]!r}") from None
     if not rows or len({len(r) for r in rows}) != 1 or len(rows[0]) > 2:
-        raise ValueError(f"network.delay.file {path}: expected 1 or 2 numeric columns of delays [s]")
+        raise ValueError(f"{path}: expected 1 or 2 numeric columns of times [s]")
     d = np.asarray(rows, float)
     if not np.all(np.isfinite(d)) or np.any(d < 0):
-        raise ValueError(f"network.delay.file {path}: delays must be finite and >= 0 s")
+        raise ValueError(f"{path}: values must be finite and >= 0 s")
     return d
 
 

@@ -310,28 +310,30 @@ class Relay:
         st = self._stats[d]
         seq = self._index[d]
         self._index[d] += 1
-        st["received"] += 1
-        st["bytes"] += len(data)
         age = t - self._t0
         if any(t0 <= age < t1 for t0, t1 in self.partitions):
             st["partitioned"] += 1
-            return
-        _, delays, lost = draw_copies(self._rng[d], [seq], delay_spec=self._spec, loss=self._loss,
-                                      duplicate=self._duplicate, direction=d)
-        st["duplicated"] += len(delays) - 1
-        st["lost"] += int(lost.sum())
-        for delay in delays[~lost]:
-            heapq.heappush(self._queue, (t + float(delay), next(self._tie), d, data))
+        else:
+            _, delays, lost = draw_copies(self._rng[d], [seq], delay_spec=self._spec, loss=self._loss,
+                                          duplicate=self._duplicate, direction=d)
+            for delay in delays[~lost]:
+                heapq.heappush(self._queue, (t + float(delay), next(self._tie), d, data))
+            st["duplicated"] += len(delays) - 1
+            st["lost"] += int(lost.sum())
+        st["bytes"] += len(data)
+        # counted last: whoever reads ``received`` from another thread sees the copies queued
+        st["received"] += 1
 
     def _send_due(self, now):
         q = self._queue
         while q and q[0][0] <= now:
-            _, _, d, data = heapq.heappop(q)
+            _, _, d, data = q[0]
             try:
                 self._socks[1 - d].sendto(data, self._dest[d])
                 self._stats[d]["forwarded"] += 1
             except OSError:         # full send buffer, unreachable peer, too large for the path
                 self._stats[d]["errors"] += 1
+            heapq.heappop(q)        # after counting: ``pending == 0`` means every count is final
 
 
 # -- command line ----------------------------------------------------------------------------

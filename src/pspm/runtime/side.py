@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pspm.core.pspm import DMIN_SAMPLES, dmin_range, interval_reset, interval_track, modulate
+from pspm.core.pspm import DMIN_SAMPLES, dmin_range, interval_reset, interval_track, modulate, pay_charge
 from pspm.network.channel import ACCEPT
 from pspm.network.iir import iir_alpha, iir_step
 from pspm.runtime import wire
@@ -126,6 +126,7 @@ class Side:
         self.misses = 0
         self.skipped = 0
         self.pending = []         # decoded packets not yet due (sent after the current tick time)
+        self.charge = 0.0         # saturation work not yet paid by the reservoir [J]
 
     def __enter__(self):
         return self
@@ -262,9 +263,17 @@ class Side:
             elif got:
                 ynew[:] = ylatest
                 event = True
+            self.charge += self._sat_work()
+            if not event and self.enabled and self.charge > 0.0:
+                ynew[:] = y          # a saturated tick put energy in beyond (2): charge it now
+                event = True
             if event:
                 Dr = dmin_range(B, xmax, xmin, t - t_prev) if t > t_prev else 0.0   # eq. (5)
-                Dmin = (acc_s if self.dmin_mode == DMIN_SAMPLES else Dr) - self._sat_work()
+                Dmin = acc_s if self.dmin_mode == DMIN_SAMPLES else Dr
+                if self.enabled:
+                    paid = pay_charge(self.charge, self.E, pend_in, Dmin, x, ybar, K)
+                    Dmin -= paid
+                    self.charge -= paid  # what the event cannot pay stays a debt
                 r = self.events.row()
                 E_prev = self.E
                 ybp = ybar.copy()

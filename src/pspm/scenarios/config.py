@@ -15,7 +15,7 @@ from pathlib import Path
 
 from pspm.dynamics.interaction import PHASE_KINDS
 from pspm.dynamics.robots import MODELS
-from pspm.network.channel import DELAYS
+from pspm.network.channel import DELAYS, read_trace
 
 DMIN_MODES = ("range", "samples")
 MODES = ("teleop", "haptic")
@@ -287,12 +287,24 @@ def validate(raw, base_dir=None):
     if net["delay"]["kind"] == "trace":
         net["delay"]["file"] = _trace_file("network.delay.file", net["delay"]["file"], base_dir,
                                            "network.delay.kind = 'trace'")
+        _read("network.delay.file", net["delay"]["file"])
     ve = out["ve"]
     if ve["T_max"] < ve["T_min"]:
         raise ConfigError(f"ve.T_max: must be >= ve.T_min ({ve['T_min']:g} s), got {ve['T_max']:g}")
     if ve["T_kind"] == "trace":
         ve["T_file"] = _trace_file("ve.T_file", ve["T_file"], base_dir, "ve.T_kind = 'trace'")
+        T = _read("ve.T_file", ve["T_file"])[:, 0]
+        if T.min() < ve["T_min"] or T.max() > ve["T_max"]:
+            raise ConfigError(f"ve.T_file: intervals must lie in [ve.T_min, ve.T_max] = "
+                              f"[{ve['T_min']:g}, {ve['T_max']:g}] s, got {T.min():g}..{T.max():g}")
     return out
+
+
+def _read(key, path):
+    try:
+        return read_trace(path)
+    except ValueError as exc:
+        raise ConfigError(f"{key}: {exc}") from None
 
 
 def _trace_file(key, f, base_dir, when):
@@ -333,10 +345,15 @@ def resolve(name_or_path, overrides=(), seed=None):
     _merge(raw, data, given)
     for item in overrides:
         key, value = parse_override(item) if isinstance(item, str) else item
-        if key not in SCHEMA:
-            validate({**raw, **_nest(key, value)})       # raises the unknown-key error
-        _set(raw, key, value)
-        given.add(key)
+        # a table value (--set 'network.delay={kind="constant", min=0.2, max=0.2}') sets its keys
+        items = _flatten(value, key + ".").items() if isinstance(value, dict) else [(key, value)]
+        for k, v in items:
+            if k not in SCHEMA:
+                near = [q for q in SCHEMA if q.rsplit(".", 1)[-1] == k.rsplit(".", 1)[-1]]
+                hint = f"; did you mean {near[0]!r}?" if near else ""
+                raise ConfigError(f"unknown config key {k!r}{hint}")
+            _set(raw, k, v)
+            given.add(k)
     if seed is not None:
         _set(raw, "seed", seed)
     if not raw.get("name"):
@@ -350,7 +367,3 @@ def resolve(name_or_path, overrides=(), seed=None):
     return cfg
 
 
-def _nest(key, value):
-    d = {}
-    _set(d, key, value)
-    return d

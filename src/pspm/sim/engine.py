@@ -14,7 +14,8 @@ packet and takes one step of the passive integrator (7).  Plain arrays in, plain
 import numpy as np
 from numba import njit
 
-from pspm.core.pspm import DMIN_SAMPLES, dmin_range, interval_reset, interval_track, modulate, spring_energy
+from pspm.core.pspm import (DMIN_SAMPLES, dmin_range, interval_reset, interval_track, modulate, pay_charge,
+                            spring_energy)
 from pspm.dynamics.interaction import RELEASE, PUSH, hand_reference, operator_force, phase_advance, wall_force
 from pspm.dynamics.plant import plant_tick
 from pspm.dynamics.robots import kinetic_energy
@@ -224,13 +225,20 @@ def run_loop(n_ticks, nsub, Ts, period_ticks, model, mp, fric, flim, K, B, x0,
             elif got:
                 ynew[:] = ylatest[s]
                 event = True
+            if not event and enabled and sat_w[s] > 0.0:
+                # a saturated tick put energy in beyond (2): an event now (same y) charges it
+                ynew[:] = y[s]
+                event = True
             if event:
                 Dr = dmin_range(B[s], xmax[s], xmin[s], t - t_prev[s]) if it > 0 else 0.0   # eq. (5)
                 Ds = acc_s[s]
-                Dmin = (Ds if dmin_mode == DMIN_SAMPLES else Dr) - sat_w[s]
+                Dmin = Ds if dmin_mode == DMIN_SAMPLES else Dr
+                if enabled:
+                    paid = pay_charge(sat_w[s], E[s], pend_in[s], Dmin, x[s], ybar[s], K[s])
+                    Dmin -= paid
+                    sat_w[s] -= paid             # what the event cannot pay stays a debt
                 _event(s, t, ynew, x[s], Dmin, Dr, Ds, d_true[s], enabled, echo, K, Ebar, ybar, y, E,
                        pend_in, pend_out, log, evf, evx, n_ev, evsum)
-                sat_w[s] = 0.0
                 interval_reset(x[s], xmax[s], xmin[s])
                 acc_s[s] = 0.0; d_true[s] = 0.0; t_prev[s] = t
             # -- send a packet every network period (it carries the pending dE_x once)

@@ -1,0 +1,67 @@
+"""Shared helpers of the pspm test suite.
+
+- ``VERIFY_RUN``: the independent checker ``shared/tools/verify_run.py`` (in CI the repository is
+  cloned with ``shared/`` beside it, i.e. ``../shared`` from the repository root); the
+  ``verify_run`` fixture skips when it is absent.
+- ``run_cli``: ``pspm.cli.main`` in-process (the CLI's own code path, no subprocess start-up).
+- ``simulate_scenario``: resolve a shipped scenario with overrides and simulate it.
+- ``read_csv``: a run-directory CSV as (header, float array).
+"""
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pspm.cli import main as cli_main
+from pspm.scenarios import resolve
+from pspm.sim import simulate
+
+VERIFY_RUN = Path(__file__).resolve().parents[2] / "shared" / "tools" / "verify_run.py"
+
+#: every scenario shipped with PSPM enabled (stabilize-off is the PSPM-off contrast)
+PSPM_SCENARIOS = ("contact", "contact-iir", "takeoff", "stabilize", "stabilize-echo", "contact-3dof",
+                  "arm-2link")
+
+
+def run_cli(*argv):
+    """``pspm.cli.main(argv)`` with string arguments; returns the exit code."""
+    return cli_main([str(a) for a in argv])
+
+
+def run_scenario_cli(name, out, *sets, seed=None):
+    """``pspm run NAME --out OUT --no-plot [--seed N] [--set K=V ...]``; returns the exit code."""
+    argv = ["run", name, "--out", out, "--no-plot"]
+    if seed is not None:
+        argv += ["--seed", seed]
+    for s in sets:
+        argv += ["--set", s]
+    return run_cli(*argv)
+
+
+def simulate_scenario(name, *overrides, seed=None):
+    """Resolve a scenario (overrides: 'key=TOML' strings or (key, value) pairs) and simulate it."""
+    return simulate(resolve(name, overrides, seed=seed))
+
+
+def read_csv(path):
+    """(header list, (rows, cols) float array) of a run-directory CSV."""
+    path = Path(path)
+    header = path.read_text().splitlines()[0].split(",")
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    return header, data
+
+
+@pytest.fixture(scope="session")
+def verify_run():
+    """Run the independent checker on a run directory -> CompletedProcess (skips if absent)."""
+    if not VERIFY_RUN.is_file():
+        pytest.skip(f"independent checker {VERIFY_RUN} not found (it lives in shared/, cloned beside "
+                    "the repository as ../shared)")
+
+    def run(rundir, *args):
+        return subprocess.run([sys.executable, str(VERIFY_RUN), str(rundir), *map(str, args)],
+                              capture_output=True, text=True, timeout=300, check=False)
+
+    return run

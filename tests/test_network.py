@@ -1,0 +1,236 @@
+"""The channel model and the receiver rule: schedules on known cases, a hand-computed delay
+trace, duplicates credited once, determinism from the seed."""
+import numpy as np
+import pytest
+from conftest import simulate_scenario
+
+from pspm.network import ACCEPT, DUPLICATE, STALE, classify, make_schedule, read_trace
+
+PERIOD, TS = 0.005, 0.001
+
+
+def schedule(seed=0, *, n_sent=200, n_ticks=10 ** 6, loss=0.0, duplicate=0.0, direction=0, **delay):
+    delay.setdefault("kind", "uniform")
+    delay.setdefault("min", 0.1)
+    delay.setdefault("max", 0.7)
+    return make_schedule(np.random.default_rng(seed), n_sent=n_sent, period=PERIOD, Ts=TS, n_ticks=n_ticks,
+                         delay_spec=delay, loss=loss, duplicate=duplicate, direction=direction)
+
+
+def receive(seq):
+    """The receiver rule applied to copies in arrival order: list of classify() results."""
+    newest, seen, out = -1, set(), []
+    for q in seq:
+        c = classify(int(q), newest, q in seen)
+        out.append(c)
+        if c != DUPLICATE:
+            seen.add(q)
+        if c == ACCEPT:
+            newest = int(q)
+    return out
+
+
+def test_classify_rule():
+    assert classify(5, -1, False) == ACCEPT
+    assert classify(5, 4, False) == ACCEPT
+    assert classify(3, 4, False) == STALE
+    assert classify(4, 4, False) == STALE       # only strictly newer packets carry a position
+    assert classify(7, 4, True) == DUPLICATE
+    assert classify(2, 4, True) == DUPLICATE
+
+
+def test_constant_delay_in_order():
+    d = 0.0123
+    s = schedule(kind="constant", min=d, max=d)
+    assert s.n_sent == 200 and s.n_lost == 0
+    assert np.array_equal(s.seq, np.arange(200))
+    assert np.all(s.delay == d)
+    # first servo tick at or after the arrival seq * period + delay
+    assert np.array_equal(s.tick, np.ceil((np.arange(200) * PERIOD + d) / TS - 1e-9).astype(int))
+    assert np.all(np.diff(s.tick) > 0)
+    assert receive(s.seq) == [ACCEPT] * 200
+
+
+def test_constant_delay_sim_all_accepted_in_order():
+    res = simulate_scenario("contact", "duration=2.0", 'network.delay.kind="constant"', "network.delay.min=0.05",
+                            "network.delay.max=0.05")
+    for net in res.network.values():
+        # sent at 0, 5, ..., 2000 ms; those arriving by t = 2 s (tick 2000) are received
+        n_in = sum(1 for q in range(net["sent"]) if q * 5 + 50 <= 2000)
+        assert (net["arrived"], net["accepted"], net["stale"], net["duplicates"], net["lost"]) == (n_in, n_in, 0, 0, 0)
+        assert net["mean_accepted_interval"] == pytest.approx(PERIOD, rel=1e-9)
+    for s in range(2):
+        e = res.events[s]
+        assert len(e["t"]) == n_in
+        # one event per packet, PERIOD apart, first at the delay
+        assert np.allclose(e["t"], 0.05 + PERIOD * np.arange(n_in), atol=1e-12)
+
+
+@pytest.mark.parametrize("duplicate", [0.0, 1.0])
+def test_total_loss(duplicate):
+    s = schedule(loss=1.0, duplicate=duplicate)
+    assert len(s.tick) == len(s.seq) == len(s.delay) == 0
+    assert s.n_lost == (2 if duplicate else 1) * 200
+
+
+def test_total_loss_sim():
+    res = simulate_scenario("contact", "duration=1.0", "network.loss=1.0")
+    for net in res.network.values():
+        assert (net["arrived"], net["accepted"], net["lost"]) == (0, 0, net["sent"])
+        assert net["mean_accepted_interval"] is None
+    assert all(len(e["t"]) == 0 for e in res.events)
+
+
+def test_duplicate_every_packet_twice():
+    s = schedule(duplicate=1.0)
+    assert len(s.seq) == 400 and s.n_lost == 0
+    assert np.array_equal(np.bincount(s.seq), np.full(200, 2))
+    c = receive(s.seq)
+    assert c.count(DUPLICATE) == 200
+    assert c.count(ACCEPT) + c.count(STALE) == 200
+
+
+def test_partial_loss_rate():
+    s = schedule(n_sent=20000, loss=0.3)
+    assert s.n_lost + len(s.seq) == 20000
+    # binomial: 5 standard deviations
+    assert abs(s.n_lost - 6000) <= 5 * np.sqrt(20000 * 0.3 * 0.7)
+
+
+def test_uniform_delays_in_range_and_arrival_order():
+    s = schedule(n_sent=2000, duplicate=0.3)
+    assert np.all((s.delay >= 0.1) & (s.delay <= 0.7))
+    assert np.all(np.diff(s.tick) >= 0)                              # arrival order
+    arrive = s.seq * PERIOD + s.delay
+    assert np.all(s.tick >= np.ceil(arrive / TS - 1e-9))
+    assert np.all(s.tick - 1 < arrive / TS + 1e-9)
+
+
+def test_late_copies_never_received():
+    s = schedule(kind="constant", min=0.1, max=0.1, n_ticks=500)
+    assert np.all(s.tick < 500)
+    assert np.array_equal(s.seq, np.arange(len(s.seq)))
+    assert len(s.seq) == sum(1 for q in range(200) if q * 5 + 100 < 500)
+
+
+def test_same_seed_same_schedule_different_seed_different():
+    kw = {"n_sent": 500, "loss": 0.2, "duplicate": 0.3}
+    a, b, c = schedule(7, **kw), schedule(7, **kw), schedule(8, **kw)
+    for f in ("tick", "seq", "delay"):
+        assert np.array_equal(getattr(a, f), getattr(b, f))
+    assert a.n_lost == b.n_lost
+    assert not (len(a.seq) == len(c.seq) and np.array_equal(a.seq, c.seq) and np.array_equal(a.delay, c.delay))
+
+
+# --- a delay trace with a known swap pattern ----------------------------------------------------
+#
+# 1->2 delays cycle (12, 3, 3, 3) ms; packets leave every 5 ms, so packet 4m + j arrives at
+#   j = 0: 20m + 12,  j = 1: 20m + 8,  j = 2: 20m + 13,  j = 3: 20m + 18   [ms]
+# i.e. in the order 4m+1, 4m, 4m+2, 4m+3: packet 4m arrives after 4m+1 was accepted and is
+# stale; the other three are accepted.  No two copies arrive in the same millisecond.
+# 2->1 delays are a constant 4 ms: everything accepted in order.
+TRACE = """# one-way delays [s]: master->slave, slave->master
+0.012, 0.004
+0.003, 0.004
+0.003, 0.004   # trailing comment
+0.003, 0.004
+"""
+
+
+@pytest.fixture
+def trace_file(tmp_path):
+    p = tmp_path / "delays.csv"
+    p.write_text(TRACE)
+    return p
+
+
+def test_trace_schedule_by_hand(trace_file):
+    spec = {"kind": "trace", "min": 0.0, "max": 0.0, "_trace": read_trace(trace_file)}
+    s = make_schedule(np.random.default_rng(0), n_sent=8, period=PERIOD, Ts=TS, n_ticks=1000, delay_spec=spec,
+                      loss=0.0, duplicate=0.0, direction=0)
+    assert s.seq.tolist() == [1, 0, 2, 3, 5, 4, 6, 7]
+    assert s.tick.tolist() == [8, 12, 13, 18, 28, 32, 33, 38]
+    assert receive(s.seq) == [ACCEPT, STALE, ACCEPT, ACCEPT, ACCEPT, STALE, ACCEPT, ACCEPT]
+    s = make_schedule(np.random.default_rng(0), n_sent=8, period=PERIOD, Ts=TS, n_ticks=1000, delay_spec=spec,
+                      loss=0.0, duplicate=0.0, direction=1)
+    assert s.seq.tolist() == list(range(8))
+    assert s.tick.tolist() == [5 * q + 4 for q in range(8)]
+
+
+def test_trace_sim_counts_by_hand(trace_file):
+    # 1 s: packets 0..199 (sent 0 .. 995 ms), the last arrives at 980 + 18 = 998 ms <= 1000 ms
+    res = simulate_scenario("contact", "duration=1.0", 'network.delay.kind="trace"',
+                            f'network.delay.file="{trace_file}"')
+    n12, n21 = res.network["1->2"], res.network["2->1"]
+    assert (n12["sent"], n12["arrived"], n12["accepted"], n12["stale"], n12["duplicates"], n12["lost"]) == \
+        (200, 200, 150, 50, 0, 0)
+    assert (n21["sent"], n21["arrived"], n21["accepted"], n21["stale"], n21["duplicates"]) == (200, 200, 200, 0, 0)
+    # slave events at the arrivals of the accepted packets (4m+1, 4m+2, 4m+3)
+    want = sorted(20 * m + j for m in range(50) for j in (8, 13, 18))
+    assert np.allclose(res.events[1]["t"], np.array(want) * 1e-3, atol=1e-12)
+
+
+def test_trace_same_tick_superseded_counts_as_stale(tmp_path):
+    # delays (6, 1) ms: packet 2m arrives at 10m + 6 ms, packet 2m + 1 at 10m + 5 + 1 -- the same
+    # tick.  Both are newer than anything accepted before, but only the newer one's position can
+    # be used: one accepted (one event) and one dropped (stale) per pair, all 200 counted.
+    p = tmp_path / "same_tick.csv"
+    p.write_text("0.006\n0.001\n")
+    res = simulate_scenario("contact", "duration=1.0", 'network.delay.kind="trace"', f'network.delay.file="{p}"')
+    n = res.network["1->2"]
+    assert (n["arrived"], n["accepted"], n["stale"], n["duplicates"]) == (200, 100, 100, 0)
+    assert n["arrived"] == n["accepted"] + n["stale"] + n["duplicates"]
+    e = res.events[1]
+    assert np.allclose(e["t"], (10 * np.arange(100) + 6) * 1e-3, atol=1e-12)
+
+
+def test_counts_partition_arrivals_no_same_tick(trace_file):
+    res = simulate_scenario("contact", "duration=1.0", 'network.delay.kind="trace"',
+                            f'network.delay.file="{trace_file}"', "network.duplicate=0.5", "network.loss=0.2")
+    for n in res.network.values():
+        assert n["arrived"] == n["accepted"] + n["stale"] + n["duplicates"]
+
+
+# --- duplicates: counted, and their energy credited once ---------------------------------------
+
+def _shuffling_run(dup, *extra):
+    # stabilize: the shaking fills both reservoirs, overflow is shuffled across (dEx > 0)
+    return simulate_scenario("stabilize", "duration=6.0", f"network.duplicate={dup}", *extra)
+
+
+CONST = ('network.delay.kind="constant"', "network.delay.min=0.2", "network.delay.max=0.2")
+
+
+def test_duplicates_counted_and_energy_credited_once():
+    r0, r1 = _shuffling_run(0.0, *CONST), _shuffling_run(1.0, *CONST)
+    for d in ("1->2", "2->1"):
+        a, b = r0.network[d], r1.network[d]
+        assert b["duplicates"] == a["arrived"]               # every arrived packet arrives twice
+        assert b["arrived"] == 2 * a["arrived"]
+        assert (b["accepted"], b["stale"]) == (a["accepted"], a["stale"])
+        assert a["stale"] == 0
+    for s in range(2):
+        for k in ("t", "dEy", "dEx", "E", "ybar"):
+            assert np.array_equal(r0.events[s][k], r1.events[s][k])
+    sent = [float(np.sum(r1.events[s]["dEx"])) for s in range(2)]
+    recv = [float(np.sum(r1.events[s]["dEy"])) for s in range(2)]
+    assert sent[0] > 0.01 and sent[1] > 0.0                  # the check is not vacuous
+    for s, o in ((1, 0), (0, 1)):
+        # received by s = carried by the packets of o that arrived (in time), each counted once
+        n_in = r1.network[f"{o + 1}->{s + 1}"]["accepted"]
+        carried = float(np.sum(r1.sent_dE[o][:n_in]))
+        assert recv[s] == pytest.approx(carried, rel=1e-12, abs=1e-15)
+        assert recv[s] <= sent[o] * (1 + 1e-12)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_duplicates_random_delays_never_credit_more_than_sent(seed):
+    res = _shuffling_run(1.0, f"seed={seed}")
+    assert res.events[0]["dEx"].sum() > 0.01                  # the master's overflow is shuffled
+    for s, o in ((1, 0), (0, 1)):
+        e_r, e_o = res.events[s], res.events[o]
+        # up to every reception time, credited <= sent by the other side before then
+        sent_cum = np.concatenate([[0.0], np.cumsum(e_o["dEx"])])
+        before = sent_cum[np.searchsorted(e_o["t"], e_r["t"], side="left")]
+        assert np.all(np.cumsum(e_r["dEy"]) <= before * (1 + 1e-12) + 1e-15)
+        assert res.network[f"{o + 1}->{s + 1}"]["duplicates"] > 0

@@ -1,0 +1,69 @@
+"""Every shipped PSPM scenario, run through the CLI, passes the independent checker
+shared/tools/verify_run.py (--expect-pspm): identity, dP, E-range, dEx-rule, chain, optimality
+(KKT), D_min <= dissipation, shuffling, servo consistency and passivity; at the scenario's seed
+and two others, on its network and on a lossy, duplicating one."""
+import pytest
+from conftest import PSPM_SCENARIOS, run_scenario_cli
+
+from pspm.scenarios import resolve, scenario_names
+
+# shortened runs: each keeps the scenario's interesting part (contact: approach and hold;
+# takeoff: the first shuffled energy at ~6 s; stabilize: the shaking and the settling)
+DURATION = {"contact": 40.0, "contact-iir": 40.0, "takeoff": 20.0, "stabilize": 12.0, "stabilize-echo": 12.0,
+            "contact-3dof": 20.0, "arm-2link": 20.0}
+# Sec. IV: a device against a discrete virtual environment (the checker's haptic mode)
+HAPTIC = {"haptic-contact": 20.0, "haptic-push": 15.0}
+# every shipped scenario with PSPM on (new ones are picked up, capped at 20 s)
+SHIPPED_ON = [n for n in scenario_names() if resolve(n)["pspm"]["enabled"]]
+MATRIX = {n: {**DURATION, **HAPTIC}.get(n, min(20.0, resolve(n)["duration"])) for n in SHIPPED_ON}
+NETWORKS = {"net-default": (), "net-lossy": ("network.loss=0.2", "network.duplicate=0.3")}
+
+
+def test_every_pspm_scenario_is_covered():
+    assert set(PSPM_SCENARIOS) | set(HAPTIC) <= set(SHIPPED_ON)
+    assert set(DURATION) == set(PSPM_SCENARIOS)
+    assert all(resolve(n)["mode"] == "haptic" for n in HAPTIC)
+
+
+@pytest.mark.parametrize("net", list(NETWORKS))
+@pytest.mark.parametrize("seed", [None, 2, 3], ids=["seed-default", "seed-2", "seed-3"])
+@pytest.mark.parametrize("name", list(MATRIX))
+def test_verify_run_passes(name, seed, net, tmp_path, verify_run, capsys):
+    out = tmp_path / "run"
+    rc = run_scenario_cli(name, out, f"duration={MATRIX[name]}", *NETWORKS[net], seed=seed)
+    capsys.readouterr()
+    assert rc == 0
+    p = verify_run(out, "--expect-pspm")
+    assert p.returncode == 0, f"verify_run.py rejected {name} seed={seed} {net}:\n{p.stdout}\n{p.stderr}"
+    assert "checks pass" in p.stdout.strip().splitlines()[-1]
+
+
+@pytest.mark.parametrize("name", SHIPPED_ON)
+def test_verify_run_passes_full_duration(name, tmp_path, verify_run, capsys):
+    """The whole scripted scenario (contact: approach, hold, return, release) at its own seed."""
+    out = tmp_path / "run"
+    assert run_scenario_cli(name, out) == 0
+    capsys.readouterr()
+    p = verify_run(out, "--expect-pspm")
+    assert p.returncode == 0, f"verify_run.py rejected {name}:\n{p.stdout}\n{p.stderr}"
+
+
+def test_verify_run_rejects_pspm_off_and_tampered_runs(tmp_path, verify_run, capsys):
+    """The checker is not vacuous: PSPM off fails --expect-pspm; an edited reservoir fails."""
+    off = tmp_path / "off"
+    assert run_scenario_cli("stabilize-off", off, "duration=5.0") == 0
+    p = verify_run(off, "--expect-pspm")
+    assert p.returncode == 1 and "pspm-on" in p.stdout.splitlines()[-1]
+    run = tmp_path / "run"
+    assert run_scenario_cli("stabilize", run, "duration=5.0") == 0
+    capsys.readouterr()
+    assert verify_run(run, "--expect-pspm").returncode == 0
+    lines = (run / "events.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    row = lines[len(lines) // 2].split(",")
+    j = header.index("E")
+    row[j] = repr(float(row[j]) + 1e-3)                # 1 mJ out of nowhere
+    lines[len(lines) // 2] = ",".join(row)
+    (run / "events.csv").write_text("\n".join(lines) + "\n")
+    p = verify_run(run, "--expect-pspm")
+    assert p.returncode == 1 and "identity" in p.stdout.splitlines()[-1]
