@@ -6,7 +6,7 @@ import numpy as np
 from pspm.core.pspm import DMIN_RANGE, DMIN_SAMPLES
 from pspm.dynamics.interaction import PHASE_KINDS
 from pspm.dynamics.robots import MODELS
-from pspm.network.channel import make_schedule, read_trace
+from pspm.network.channel import load_delay_spec, make_schedule, read_trace
 from pspm.network.iir import iir_alpha
 from pspm.sim import engine
 
@@ -109,9 +109,7 @@ def schedules(cfg, n_ticks, Ts, ve_t=None):
     virtual environment, side 2, sends one packet at each update time ``ve_t``)."""
     net = cfg["network"]
     rng = np.random.default_rng(cfg["seed"])
-    spec = dict(net["delay"])
-    if spec["kind"] == "trace":
-        spec["_trace"] = read_trace(spec["file"])
+    spec = load_delay_spec(net["delay"])
     period = net["period"]
     n_sent = int(np.floor(cfg["duration"] / period - 1e-9)) + 1
     out = []
