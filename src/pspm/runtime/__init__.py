@@ -7,5 +7,5 @@ channel model (the simulator's code) to real datagrams.  ``side``: one side's so
 servo loop driving the same PSPM core and plant models as the simulator.  ``devices``: device
 backends (``sim``; ``openhaptics`` as an optional extra).  ``teleop``: starts slave, relay and
 master and merges their outputs.  May import every lower layer (core, dynamics, network,
-scenarios, sim.output, analysis); never plotting at import time.
+scenarios, sim.run and sim.output for parameters and the run contract, analysis); never plotting at import time.
 """

@@ -84,6 +84,7 @@ class Side:
         n = self.n = cfg["dof"]
         self.K, self.B = axes(sc["K"], n), axes(sc["B"], n)
         self.Ebar = float(sc["Ebar"])
+        self.mass = axes(sc.get("mass", 0.0), n)
         p = cfg["pspm"]
         self.enabled, self.iir, self.echo = p["enabled"], p["iir"], p["echo"]
         self.dmin_mode = DMIN_SAMPLES if p["dmin"] == "samples" else 0
@@ -155,6 +156,12 @@ class Side:
             warm()
         wire.decode(self.key, wire.encode(self.key, wire.Packet(0, 0, 0.0, tuple(a), 0.0)), dof=n, dE_cap=1.0)
 
+    def _kinetic_energy(self, v):
+        ke = getattr(self.dev, "kinetic_energy", None)
+        if ke is not None:
+            return ke()
+        return 0.5 * float(np.sum(self.mass * v * v))     # a real device: its configured mass
+
     def _sat_work(self):
         # energy a saturated actuator put in beyond (2): the reservoir pays it (sim devices
         # know it; a real device's manufacturer saturation is not observable here)
@@ -210,7 +217,7 @@ class Side:
         t0 = self.clock()
         n_ticks = int(round(duration / Ts)) + 1
         it, last_wall, next_progress = 0, None, t0
-        d_true = 0.0
+        t_last = t0
         while it < n_ticks and not self.stop:
             t = t0 + it * Ts
             now = self.clock()
@@ -233,8 +240,9 @@ class Side:
             if t_prev is None:
                 t_prev = t
             x, v, f = dev.read()
-            if it > 0:
-                acc_s += interval_track(x, x_prev, B, Ts, xmax, xmin)
+            if it > 0:    # the samples bound over the tick's real length (a real device may skip)
+                acc_s += interval_track(x, x_prev, B, t - t_last, xmax, xmin)
+            t_last = t
             x_prev[:] = x
             # -- receive: packets due by this tick's time (causality on the shared host clock)
             self._drain(now)
@@ -305,7 +313,7 @@ class Side:
             r[0] = t
             r[1:1 + 6 * n] = np.concatenate([x, v, f, tau, y, ybar])
             r[1 + 6 * n] = self.E
-            r[2 + 6 * n] = dev.kinetic_energy()
+            r[2 + 6 * n] = self._kinetic_energy(v)
             if dev.simulated:
                 dev.advance()
             if progress is not None and now >= next_progress:
