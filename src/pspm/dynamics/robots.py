@@ -50,7 +50,36 @@ def coriolis_matrix(model, mp, x, v, C):
 def kinetic_energy(model, mp, x, v, M):
     """Kinetic energy 1/2 xd^T M(x) xd [J]; ``M`` is scratch space (n, n)."""
     mass_matrix(model, mp, x, M)
-    return 0.5 * (v @ (M @ v))
+    n = x.shape[0]
+    s = 0.0
+    for i in range(n):
+        for j in range(n):
+            s += v[i] * M[i, j] * v[j]
+    return 0.5 * s
+
+
+@njit(cache=True)
+def _solve_spd(M, b):
+    """Solve M a = b in place of b for a small symmetric positive definite M (Cholesky, no
+    BLAS: numba's linear algebra would need scipy)."""
+    n = b.shape[0]
+    L = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            s = M[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = np.sqrt(s) if i == j else s / L[j, j]
+    for i in range(n):                 # L z = b
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * b[k]
+        b[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):     # L^T a = z
+        s = b[i]
+        for k in range(i + 1, n):
+            s -= L[k, i] * b[k]
+        b[i] = s / L[i, i]
 
 
 @njit(cache=True)
@@ -67,8 +96,13 @@ def step(model, mp, friction, x, v, u, dt, M, C):
             v[i] += dt * (u[i] - friction[i] * v[i]) / mp[i]
     else:
         coriolis_matrix(model, mp, x, v, C)
-        rhs = u - C @ v - friction * v
-        a = np.linalg.solve(M, rhs)
+        a = np.empty(n)
+        for i in range(n):
+            s = u[i] - friction[i] * v[i]
+            for j in range(n):
+                s -= C[i, j] * v[j]
+            a[i] = s
+        _solve_spd(M, a)
         for i in range(n):
             v[i] += dt * a[i]
     for i in range(n):
