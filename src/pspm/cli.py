@@ -99,6 +99,7 @@ def _cmd_side(a):
 
 def _cmd_teleop(a):
     from pspm.runtime.teleop import teleop
+    from pspm.scenarios import ConfigError
 
     parts = []
     for p in a.partition:
@@ -106,7 +107,7 @@ def _cmd_teleop(a):
         try:
             parts.append((float(t0), float(t1)))
         except ValueError:
-            raise ValueError(f"--partition: expected T0:T1 in seconds, got {p!r}") from None
+            raise ConfigError(f"--partition: expected T0:T1 in seconds, got {p!r}") from None
     res, pair = teleop(a.scenario, a.out, overrides=a.set, seed=a.seed, partitions=parts, plot=not a.no_plot)
     print(f"{res.config['name']}: {res.config['duration']:g} s in real time over UDP -> {a.out}")
     print(_fmt_summary(pair["metrics"]))
@@ -176,7 +177,7 @@ def main(argv=None):
             "side": _cmd_side, "teleop": _cmd_teleop}
     try:
         return cmds[a.cmd](a)
-    except (ConfigError, ValueError) as exc:
+    except ConfigError as exc:
         print(f"pspm: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
