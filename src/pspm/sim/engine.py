@@ -209,7 +209,10 @@ def run_loop(n_ticks, nsub, Ts, period_ticks, model, mp, fric, flim, K, B, x0,
                 acc_s[s] += interval_track(x[s], x_prev[s], B[s], Ts, xmax[s], xmin[s])
             x_prev[s, :] = x[s]
             # -- receive the packets sent by the other side that arrived by this tick
-            got = _receive(s, it, it, ptr, n_arr, arr_tick, arr_seq, newest, seen, stats, pend_in, sent_dE)
+            got = False
+            # (checked here: a call per tick with nothing to take doubles the loop's cost)
+            if ptr[1 - s] < n_arr[1 - s] and arr_tick[1 - s, ptr[1 - s]] <= it:
+                got = _receive(s, it, it, ptr, n_arr, arr_tick, arr_seq, newest, seen, stats, pend_in, sent_dE)
             if got:
                 ylatest[s, :] = sent_x[1 - s, newest[s]]
                 if iir and not started[s]:
