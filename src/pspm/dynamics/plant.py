@@ -10,7 +10,7 @@ from pspm.dynamics.interaction import operator_force, wall_force
 from pspm.dynamics.robots import step
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def plant_tick(s, model, mp, fric, flim, B, x, v, tau, hand, Kh, Bh, xh, vh, push,
                wall, w_axis, w_side, w_x, w_K, w_B, nsub, dt, u, M, C, tau_cmd, x_start):
     """Advance robot s: x[s], v[s] (in place) over nsub substeps of dt [s] with tau[s] held.
