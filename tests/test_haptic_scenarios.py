@@ -1,10 +1,10 @@
 """Section IV scenarios: a device against a slow, varying-rate passive VE behind PSPM."""
 import numpy as np
 import pytest
+from conftest import run_scenario_cli, simulate_scenario
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import run_scenario_cli, simulate_scenario
 from pspm.analysis import compute_metrics, passivity_series
 
 HAPTIC_PSPM = ("haptic-contact", "haptic-push")

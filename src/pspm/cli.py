@@ -25,7 +25,8 @@ def _fmt_summary(m):
                      f"{m['ve_steps']} VE steps, mean T {1e3 * m['ve_T_mean']:.1f} ms")
     for s in (1, 2):
         eff = m[f"harvest_efficiency{s}"]
-        lines.append(f"  side {s}: events {m[f'events{s}']}, modulated {100 * (m[f'modulated_fraction{s}'] or 0):.1f} %, "
+        mod = 100 * (m[f"modulated_fraction{s}"] or 0)
+        lines.append(f"  side {s}: events {m[f'events{s}']}, modulated {mod:.1f} %, "
                      f"harvest efficiency {'-' if eff is None else f'{eff:.3f}'}, "
                      f"sent/received/discarded {m[f'energy_sent{s}']:.4g}/{m[f'energy_received{s}']:.4g}/"
                      f"{m[f'energy_discarded{s}']:.4g} J")
@@ -36,7 +37,8 @@ def _fmt_summary(m):
                      f"lost {st['lost']}, mean accepted interval {'-' if mi is None else f'{1e3 * mi:.1f} ms'}")
     if m.get("force_ratio") is not None:
         lines.append(f"  force ratio f1/f2      {m['force_ratio']:.4g} (expected {m['force_ratio_expected']:.4g})")
-    lines.append(f"  energy in flight       max {m['energy_in_flight_max']:.4g} J, final {m['energy_in_flight_final']:.4g} J")
+    lines.append(f"  energy in flight       max {m['energy_in_flight_max']:.4g} J, "
+                 f"final {m['energy_in_flight_final']:.4g} J")
     lines.append(f"  final |x1 - x2|        {m['final_abs_x1_minus_x2']:.4g}")
     return "\n".join(lines)
 
@@ -154,7 +156,8 @@ def _parser():
     tp.add_argument("--seed", type=int, default=None)
     tp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     tp.add_argument("--partition", action="append", default=[], metavar="T0:T1",
-                    help="the relay drops everything between T0 and T1 [s] after its start")
+                    help="the relay drops everything between T0 and T1 [s] after its start "
+                         "(the sides start 1-3 s after the relay)")
     tp.add_argument("--no-plot", action="store_true")
     sub.add_parser("relay", help="UDP relay applying a scenario's channel model (see `pspm relay --help`)",
                    add_help=False)

@@ -158,7 +158,8 @@ CLAIMS = {
 def find_verifier():
     """Path of verify_run.py, or None."""
     cands = [os.environ.get("PSPM_VERIFIER", "")]
-    cands += [str(p / "shared" / "tools" / "verify_run.py") for p in (Path.cwd().parent, Path(__file__).resolve().parents[3])]
+    roots = (Path.cwd().parent, Path(__file__).resolve().parents[3])
+    cands += [str(p / "shared" / "tools" / "verify_run.py") for p in roots]
     for c in cands:
         if c and Path(c).is_file():
             return Path(c)

@@ -96,7 +96,6 @@ def coordination(res, *, tail=2.0):
 
 def compute_metrics(res):
     """All the metrics of a run, as a JSON-ready dict."""
-    cfg = res.config
     V, W = passivity_series(res)
     ex = V - V[0] - W
     m = {"passivity_margin": float(np.min(V[0] + W - V)),
@@ -108,7 +107,7 @@ def compute_metrics(res):
         m["hybrid_passivity_margin"] = float(np.min(W) + V[0])
         m["ve_steps"] = int(len(res.ve["t"]))
         m["ve_T_mean"] = float(np.mean(res.ve["T"]))
-    for s, side in enumerate(("master", "slave")):
+    for s in range(2):
         e = res.events[s]
         D = float(np.sum(e["D"]))
         used = e["Dmin_prev"]

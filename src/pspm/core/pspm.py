@@ -207,6 +207,29 @@ def pay_charge(charge, E_prev, dEy, Dmin_prev, x, ybar_prev, K):
 
 
 @njit(cache=True)
+def event(enabled, y, x, ybar_prev, K, E_prev, dEy, Dmin_prev, charge, Ebar, echo, ybar):
+    """One event of a driver (simulator or runtime): pay a charge, then Algorithm 1.
+
+    With PSPM enabled: the part of ``charge`` [J] (e.g. saturation work) that the event can pay
+    (``pay_charge``) comes out of D_min(k-1), then ``modulate``.  Disabled (plain coupling):
+    ybar = y and no energy bookkeeping (E = 0).
+
+    Returns
+    -------
+    E, dEx, dEd, dP, Dmin_used, paid : float
+        As ``modulate``, with the D_min actually used (to log as Dmin_prev) and the charge paid.
+    """
+    if not enabled:
+        P_prev = spring_energy(x, ybar_prev, K)
+        for i in range(y.shape[0]):
+            ybar[i] = y[i]
+        return 0.0, 0.0, 0.0, spring_energy(x, ybar, K) - P_prev, 0.0, 0.0
+    paid = pay_charge(charge, E_prev, dEy, Dmin_prev, x, ybar_prev, K)
+    E, dEx, dEd, dP = modulate(y, x, ybar_prev, K, E_prev, dEy, Dmin_prev - paid, Ebar, echo, ybar)
+    return E, dEx, dEd, dP, Dmin_prev - paid, paid
+
+
+@njit(cache=True)
 def interval_reset(x, xmax, xmin):
     """Start a new inter-event interval I_k at position x (per-axis max/min of (5))."""
     for i in range(x.shape[0]):

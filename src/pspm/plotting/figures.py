@@ -39,7 +39,7 @@ def plot_positions(res, ax=None):
                 ax.step(e["t"], scale * e["y"][:, j], c, where="post", lw=0.5, alpha=0.5,
                         label=f"$y_{s + 1}$" if j == 0 else None)
                 ax.step(e["t"], scale * e["ybar"][:, j], c + "--", where="post", lw=0.8,
-                        label=r"$\bar y_{%d}$" % (s + 1) if j == 0 else None)
+                        label=rf"$\bar y_{{{s + 1}}}$" if j == 0 else None)
     w = res.config["slave"]["wall"]
     if w["enabled"]:
         ax.axhline(scale * w["position"], color="k", lw=0.8, ls=":", label="wall")

@@ -20,7 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pspm.core.pspm import DMIN_SAMPLES, dmin_range, interval_reset, interval_track, modulate, pay_charge
+from pspm.core.pspm import DMIN_SAMPLES, dmin_range, interval_reset, interval_track, modulate
+from pspm.core.pspm import event as pspm_event
 from pspm.network.channel import ACCEPT
 from pspm.network.iir import iir_alpha, iir_step
 from pspm.runtime import wire
@@ -30,6 +31,13 @@ from pspm.sim.output import EVENT_AXES, EVENT_EXTRA, EVENT_SCALARS, SERVO_AXES, 
 from pspm.sim.run import axes
 
 SPIN = 0.3e-3          # spin (busy-wait) for the last 0.3 ms before a deadline [s]
+#: most datagrams read per tick: a flood (of garbage or not) cannot hold the servo loop in
+#: receive; the rest waits in the kernel queue for the next ticks (normal traffic: ~1 per period)
+BURST = 64
+#: a packet stamped later than this tick (on the host clock both sides share) waits for the
+#: tick that reaches its send time, so nothing is credited before it was sent; one stamped more
+#: than HOLD_MAX [s] ahead comes from a machine with another clock and is taken at once
+HOLD_MAX = 0.5
 
 
 class _Table:
@@ -97,15 +105,24 @@ class Side:
         # harvest in one period: anything above is forged or broken, never credited
         self.dE_cap = 10.0 * max(float(other["Ebar"]), 1e-6)
         self.clock, self.sleep = clock, sleep
-        self.dev = DEVICES[device](cfg, side) if isinstance(device, str) else device
-        self.sock = socket.socket(socket.AF_INET6 if ":" in bind[0] else socket.AF_INET, socket.SOCK_DGRAM)
+        family = socket.AF_INET6 if ":" in bind[0] else socket.AF_INET
+        try:
+            # resolved once: a host name would otherwise be looked up (DNS) at every send
+            self.peer = socket.getaddrinfo(peer[0], peer[1], family, socket.SOCK_DGRAM)[0][4]
+        except OSError as exc:
+            raise OSError(f"cannot resolve peer {peer[0]}:{peer[1]}: {exc.strerror or exc}") from None
+        self.sock = socket.socket(family, socket.SOCK_DGRAM)
         try:
             self.sock.bind(bind)
         except OSError as exc:
             self.sock.close()
             raise OSError(f"cannot bind {bind[0]}:{bind[1]}: {exc.strerror or exc}") from None
         self.sock.setblocking(False)
-        self.peer = peer
+        try:
+            self.dev = DEVICES[device](cfg, side) if isinstance(device, str) else device
+        except BaseException:
+            self.sock.close()
+            raise
         self.session = int.from_bytes(os.urandom(8), "little")
         self.receiver = Receiver()
         self.decode_stats = wire.DecodeStats()
@@ -177,7 +194,7 @@ class Side:
 
     # -- network ---------------------------------------------------------------------------
     def _drain(self, now):
-        while True:
+        for _ in range(BURST):
             try:
                 data, _ = self.sock.recvfrom(2048)
             except (BlockingIOError, InterruptedError):
@@ -213,12 +230,12 @@ class Side:
         xmax, xmin, x_prev = x.copy(), x.copy(), x.copy()
         acc_s, t_prev, pend_in, pend_out, k_ev = 0.0, None, 0.0, 0.0, 0
         started = False
-        ynew, ybn = np.zeros(n), np.zeros(n)
+        ynew = np.zeros(n)
         t0 = self.clock()
         n_ticks = int(round(duration / Ts)) + 1
         it, last_wall, next_progress = 0, None, t0
         t_last = t0
-        while it < n_ticks and not self.stop:
+        while it < n_ticks and not (self.stop and it > 0):    # tick 0 always: x(0) is in the logs
             t = t0 + it * Ts
             now = self.clock()
             if now < t:                          # sleep, then spin for the last fraction
@@ -249,7 +266,7 @@ class Side:
             got = False
             keep = []
             for pkt in self.pending:
-                if pkt.t_send > t:
+                if t < pkt.t_send < t + HOLD_MAX:
                     keep.append(pkt)
                     continue
                 code, credit = self.receiver.offer(pkt)
@@ -278,22 +295,13 @@ class Side:
             if event:
                 Dr = dmin_range(B, xmax, xmin, t - t_prev) if t > t_prev else 0.0   # eq. (5)
                 Dmin = acc_s if self.dmin_mode == DMIN_SAMPLES else Dr
-                if self.enabled:
-                    paid = pay_charge(self.charge, self.E, pend_in, Dmin, x, ybar, K)
-                    Dmin -= paid
-                    self.charge -= paid  # what the event cannot pay stays a debt
                 r = self.events.row()
-                E_prev = self.E
+                E_prev = self.E if self.enabled else 0.0
+                dEy = pend_in if self.enabled else 0.0
                 ybp = ybar.copy()
-                if self.enabled:
-                    dEy = pend_in
-                    self.E, dEx, dEd, dP = modulate(ynew, x, ybar, K, E_prev, dEy, Dmin, self.Ebar, self.echo, ybn)
-                    ybar[:] = ybn
-                else:
-                    dEy = Dmin = dEx = dEd = E_prev = 0.0
-                    P0 = 0.5 * float(np.sum(K * (x - ybar) ** 2))
-                    ybar[:] = ynew
-                    dP = 0.5 * float(np.sum(K * (x - ybar) ** 2)) - P0
+                self.E, dEx, dEd, dP, Dmin, paid = pspm_event(self.enabled, ynew, x, ybp, K, E_prev, dEy, Dmin,
+                                                         self.charge, self.Ebar, self.echo, ybar)
+                self.charge -= paid      # what the event cannot pay of the charge stays a debt
                 k_ev += 1
                 pend_in = 0.0
                 pend_out += dEx
@@ -365,18 +373,21 @@ def write_progress(path, side, elapsed):
 
 def side_main(args):
     """``pspm side master|slave ...``: returns the exit code."""
-    from pspm.scenarios import resolve
+    from pspm.scenarios import ConfigError, resolve
 
     cfg = resolve(args.scenario, args.set, seed=args.seed)
     side = 1 if args.role == "master" else 2
-    bind = parse_hostport(args.bind, "--bind")
-    peer = parse_hostport(args.peer, "--peer")
-    key = wire.load_key(args.key_file, os.environ)
-    if key is None:
-        if not args.insecure:
-            raise ValueError("no key: give --key-file FILE or PSPM_KEY (or --insecure on loopback only)")
-        wire.check_insecure_allowed(bind[0], peer[0])
-        key = wire.INSECURE_KEY
+    try:      # bad addresses or keys: a one-line usage error (exit 2), like a bad config
+        bind = parse_hostport(args.bind, "--bind")
+        peer = parse_hostport(args.peer, "--peer")
+        key = wire.load_key(args.key_file, os.environ)
+        if key is None:
+            if not args.insecure:
+                raise ValueError("no key: give --key-file FILE or PSPM_KEY (or --insecure on loopback only)")
+            wire.check_insecure_allowed(bind[0], peer[0])
+            key = wire.INSECURE_KEY
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     out = Path(args.out)
     with Side(cfg, side, bind=bind, peer=peer, key=key, device=args.device) as s:
         def stop(signum, frame):

@@ -11,6 +11,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -51,7 +52,7 @@ def merge(out, cfg):
     servo = {c: np.zeros((2, len(t), n)) for c in SERVO_AXES}
     servo.update(E=np.zeros((2, len(t))), ke=np.zeros((2, len(t))))
     events = []
-    for s, (summ, sv, ev) in enumerate(sides):
+    for s, (_, sv, ev) in enumerate(sides):
         ts = sv["t"] - t0
         for c in SERVO_AXES:
             for j in range(n):
@@ -121,12 +122,22 @@ def teleop(scenario, out, *, overrides=(), seed=None, partitions=(), plot=True, 
     for role in ("master", "slave"):
         (out / role / "progress.json").unlink(missing_ok=True)
     procs = {}
+    # SIGINT/SIGTERM to teleop: stop the children cleanly (they flush their logs) and merge what
+    # they wrote, instead of dying and leaving them orphaned (the relay would run forever)
+    stopped = []
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, lambda signum, frame: stopped.append(signum))
     try:
-        procs["relay"] = subprocess.Popen(relay, env=env)
-        procs["slave"] = subprocess.Popen(side("slave", p_slave, r_slave), env=env)
-        procs["master"] = subprocess.Popen(side("master", p_master, r_master), env=env)
+        # each child in its own process group: a Ctrl-C at the terminal reaches teleop alone,
+        # which then stops every child with exactly one SIGTERM (a second signal would find a
+        # side past its handlers, shutting down, and kill it)
+        procs["relay"] = subprocess.Popen(relay, env=env, process_group=0)
+        procs["slave"] = subprocess.Popen(side("slave", p_slave, r_slave), env=env, process_group=0)
+        procs["master"] = subprocess.Popen(side("master", p_master, r_master), env=env, process_group=0)
         deadline = time.monotonic() + cfg["duration"] + 60.0
-        while any(procs[r].poll() is None for r in ("master", "slave")):
+        while any(procs[r].poll() is None for r in ("master", "slave")) and not stopped:
             if time.monotonic() > deadline:
                 raise RuntimeError("teleop: the sides did not finish in time")
             if not quiet:
@@ -139,13 +150,18 @@ def teleop(scenario, out, *, overrides=(), seed=None, partitions=(), plot=True, 
             p = procs.get(r)
             if p is not None and p.poll() is None:
                 p.send_signal(signal.SIGTERM)
-        for r, p in procs.items():
+        for p in procs.values():
             try:
                 p.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 p.kill()
+                p.wait()
+        for sig, h in old.items():
+            signal.signal(sig, h)
     codes = {r: p.returncode for r, p in procs.items()}
     bad = {r: c for r, c in codes.items() if r != "relay" and c != 0}
+    if bad and stopped:                  # interrupted before the sides could start their loops
+        raise KeyboardInterrupt
     if bad:
         raise RuntimeError(f"teleop: side process failed: {bad}")
     res, summaries = merge(out, cfg)

@@ -14,9 +14,9 @@ packet and takes one step of the passive integrator (7).  Plain arrays in, plain
 import numpy as np
 from numba import njit
 
-from pspm.core.pspm import (DMIN_SAMPLES, dmin_range, interval_reset, interval_track, modulate, pay_charge,
-                            spring_energy)
-from pspm.dynamics.interaction import RELEASE, PUSH, hand_reference, operator_force, phase_advance, wall_force
+from pspm.core.pspm import DMIN_SAMPLES, dmin_range, interval_reset, interval_track
+from pspm.core.pspm import event as pspm_event
+from pspm.dynamics.interaction import PUSH, RELEASE, hand_reference, operator_force, phase_advance, wall_force
 from pspm.dynamics.plant import plant_tick
 from pspm.dynamics.robots import kinetic_energy
 from pspm.haptics.integrator import step_dissipation, ve_step
@@ -80,27 +80,21 @@ def _receive(s, limit, it, ptr, n_arr, arr_tick, arr_seq, newest, seen, stats, p
 
 
 @njit(cache=True)
-def _event(s, t, ynew, xs, Dmin, Dr, Ds, Dtrue, enabled, echo, K, Ebar, ybar, y, E, pend_in, pend_out,
+def _event(s, t, ynew, xs, Dmin, charge, Dr, Ds, Dtrue, enabled, echo, K, Ebar, ybar, y, E, pend_in, pend_out,
            log, evf, evx, n_ev, evsum):
-    """One PSPM event of side s at time t (Algorithm 1 through the core's ``modulate``), logged."""
-    n = xs.shape[0]
+    """One PSPM event of side s at time t (the core's ``event``: Algorithm 1 with the charge),
+    logged; returns the charge paid."""
     j = n_ev[s]
     if log:
         evx[s, j, EVX_X] = xs; evx[s, j, EVX_Y] = ynew; evx[s, j, EVX_YBP] = ybar[s]
-        evf[s, j, EV_T] = t; evf[s, j, EV_EPREV] = E[s]
-    if enabled:
-        dEy = pend_in[s]
-        Enew, dEx, dEd, dP = modulate(ynew, xs, ybar[s], K[s], E[s], dEy, Dmin, Ebar[s], echo, ybar[s])
-    else:                                      # plain coupling: ybar = y, no energy bookkeeping
-        dEy, Dmin, dEx, dEd, Enew = 0.0, 0.0, 0.0, 0.0, 0.0
-        Pp = spring_energy(xs, ybar[s], K[s])
-        ybar[s, :] = ynew
-        dP = spring_energy(xs, ybar[s], K[s]) - Pp
+        evf[s, j, EV_T] = t; evf[s, j, EV_EPREV] = E[s] if enabled else 0.0
+    dEy = pend_in[s] if enabled else 0.0
+    Enew, dEx, dEd, dP, Dmin, paid = pspm_event(enabled, ynew, xs, ybar[s], K[s], E[s], dEy, Dmin, charge, Ebar[s],
+                                           echo, ybar[s])
     E[s] = Enew
     pend_in[s] = 0.0
     pend_out[s] += dEx
-    for i in range(n):
-        y[s, i] = ynew[i]
+    y[s, :] = ynew
     evsum[s, 0] += Dr; evsum[s, 1] += Ds; evsum[s, 2] += Dtrue
     if log:
         evf[s, j, EV_DEY] = dEy; evf[s, j, EV_DMIN] = Dmin; evf[s, j, EV_DP] = dP
@@ -108,6 +102,7 @@ def _event(s, t, ynew, xs, Dmin, Dr, Ds, Dtrue, enabled, echo, K, Ebar, ybar, y,
         evf[s, j, EV_DR] = Dr; evf[s, j, EV_DS] = Ds; evf[s, j, EV_DTRUE] = Dtrue
         evx[s, j, EVX_YB] = ybar[s]
         n_ev[s] = j + 1
+    return paid
 
 
 @njit(cache=True)
@@ -177,8 +172,8 @@ def run_loop(n_ticks, nsub, Ts, period_ticks, model, mp, fric, flim, K, B, x0,
                         # an event at every update: the VE's dissipation since the previous
                         # event is known exactly (sum of B2 vhat^2 T), no estimate needed
                         ynew[:] = ylatest[1]
-                        _event(1, tk, ynew, x[1], d_true[1], d_true[1], d_true[1], d_true[1], enabled, echo,
-                               K, Ebar, ybar, y, E, pend_in, pend_out, log, evf, evx, n_ev, evsum)
+                        _event(1, tk, ynew, x[1], d_true[1], 0.0, d_true[1], d_true[1], d_true[1], enabled,
+                               echo, K, Ebar, ybar, y, E, pend_in, pend_out, log, evf, evx, n_ev, evsum)
                         d_true[1] = 0.0
                     if kv < n_sent[1]:
                         sent_x[1, kv] = x[1]
@@ -236,12 +231,9 @@ def run_loop(n_ticks, nsub, Ts, period_ticks, model, mp, fric, flim, K, B, x0,
                 Dr = dmin_range(B[s], xmax[s], xmin[s], t - t_prev[s]) if it > 0 else 0.0   # eq. (5)
                 Ds = acc_s[s]
                 Dmin = Ds if dmin_mode == DMIN_SAMPLES else Dr
-                if enabled:
-                    paid = pay_charge(sat_w[s], E[s], pend_in[s], Dmin, x[s], ybar[s], K[s])
-                    Dmin -= paid
-                    sat_w[s] -= paid             # what the event cannot pay stays a debt
-                _event(s, t, ynew, x[s], Dmin, Dr, Ds, d_true[s], enabled, echo, K, Ebar, ybar, y, E,
-                       pend_in, pend_out, log, evf, evx, n_ev, evsum)
+                # what the event cannot pay of the saturation charge stays a debt
+                sat_w[s] -= _event(s, t, ynew, x[s], Dmin, sat_w[s], Dr, Ds, d_true[s], enabled, echo, K, Ebar,
+                                   ybar, y, E, pend_in, pend_out, log, evf, evx, n_ev, evsum)
                 interval_reset(x[s], xmax[s], xmin[s])
                 acc_s[s] = 0.0; d_true[s] = 0.0; t_prev[s] = t
             # -- send a packet every network period (it carries the pending dE_x once)
