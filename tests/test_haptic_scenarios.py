@@ -101,3 +101,19 @@ def test_hybrid_passivity_margin_nonnegative(T_min, T_span, d_min, d_span, push,
         assert (e["E"] >= 0).all()
         np.testing.assert_allclose(e["E"], e["E_prev"] + e["dEy"] + e["Dmin_prev"] - e["dP"] - e["dEx"] - e["dEd"],
                                    rtol=0, atol=1e-12)
+
+
+def test_ve_trace_of_update_intervals(tmp_path, verify_run):
+    """ve.T_kind = trace: the VE steps follow the trace cyclically; out-of-range traces are refused."""
+    trace = tmp_path / "T.txt"
+    trace.write_text("# VE update intervals [s]\n0.010\n0.030\n0.050\n0.020\n")
+    res = simulate_scenario("haptic-contact", "duration=3.0", 've.T_kind="trace"', f've.T_file="{trace}"')
+    want = np.array([0.010, 0.030, 0.050, 0.020])
+    np.testing.assert_array_equal(res.ve["T"], want[np.arange(len(res.ve["T"])) % 4])
+    out = tmp_path / "run"
+    assert run_scenario_cli("haptic-contact", out, "duration=3.0", 've.T_kind="trace"', f've.T_file="{trace}"') == 0
+    p = verify_run(out, "--expect-pspm")
+    assert p.returncode == 0, p.stdout
+    trace.write_text("0.001\n")
+    assert run_scenario_cli("haptic-contact", tmp_path / "bad", 've.T_kind="trace"', f've.T_file="{trace}"') == 2
+    assert not (tmp_path / "bad").exists()

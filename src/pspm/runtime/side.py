@@ -2,7 +2,7 @@
 
 Each servo tick (period Ts = 1 / servo_rate on the host's monotonic clock): read the device,
 take the datagrams that arrived (decoded and verified by ``wire``, judged by the ``Receiver``),
-run a PSPM event with the core's ``modulate`` (one per accepted packet, or one per network
+run a PSPM event with the core's ``event`` (one per accepted packet, or one per network
 period with the IIR), send a packet every network period, command the control (2), log.  The
 loop sleeps, then spins for the last fraction of a period.  A simulated device keeps its
 physics exact across a host stall (the missed ticks are run back to back in simulated time); a
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pspm.core.pspm import DMIN_SAMPLES, dmin_range, interval_reset, interval_track, modulate
+from pspm.core.pspm import DMIN_SAMPLES, dmin_range, interval_reset, interval_track
 from pspm.core.pspm import event as pspm_event
 from pspm.network.channel import ACCEPT
 from pspm.network.iir import iir_alpha, iir_step
@@ -163,7 +163,7 @@ class Side:
         call inside the loop would stall it for a second or more."""
         n = self.n
         a, b = np.zeros(n), np.ones(n)
-        modulate(b, a, a, self.K, 0.0, 0.0, 0.0, 1.0, True, np.zeros(n))
+        pspm_event(True, b, a, a, self.K, 0.0, 0.0, 0.0, 0.0, 1.0, True, np.zeros(n))
         dmin_range(self.B, b, a, 1.0)
         interval_track(a, b, self.B, 1.0, b.copy(), a.copy())
         interval_reset(a, a.copy(), a.copy())

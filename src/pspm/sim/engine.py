@@ -2,7 +2,7 @@
 
 One function, ``run_loop``, advances both sides tick by tick at the servo rate.  A continuous
 side (the robots of Sec. III, the haptic device of Sec. IV): sense, receive the packets that
-arrived (receiver rule of ``pspm.network``), run a PSPM event with the core's ``modulate`` (one
+arrived (receiver rule of ``pspm.network``), run a PSPM event with the core's ``event`` (one
 per accepted packet, or one per network period with the IIR), send a packet every network
 period, apply the control (2) with a zero-order hold, log, then integrate the plant over
 ``nsub`` physics substeps with the operator and the wall.  In haptic mode side 2 is instead the

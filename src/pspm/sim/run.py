@@ -90,9 +90,7 @@ def ve_intervals(cfg):
     ve = cfg["ve"]
     dur = cfg["duration"]
     if ve["T_kind"] == "trace":
-        tr = read_trace(ve["T_file"])[:, 0]
-        if np.any(tr < ve["T_min"] - 1e-12) or np.any(tr > ve["T_max"] + 1e-12):
-            raise ValueError("ve.T_file: intervals must lie in [ve.T_min, ve.T_max]")
+        tr = read_trace(ve["T_file"])[:, 0]        # checked against [T_min, T_max] by the config
         m = int(np.ceil(dur / tr.mean())) + 2
         T = tr[np.arange(m) % len(tr)]
     else:
