@@ -145,6 +145,7 @@ class Side:
         self.skipped = 0
         self.pending = []         # decoded packets not yet due (sent after the current tick time)
         self.charge = 0.0         # saturation work not yet paid by the reservoir [J]
+        self.accept_t = None      # (first, last) tick time of an accepted packet [s]
 
     def __enter__(self):
         return self
@@ -274,6 +275,7 @@ class Side:
                 if code == ACCEPT:
                     ylatest[:] = pkt.x
                     got = True
+                    self.accept_t = (self.accept_t[0] if self.accept_t else t, t)
             self.pending = keep
             if got:
                 if self.iir and not started:
@@ -349,6 +351,8 @@ class Side:
              "session": f"{self.session:016x}"}
         acc = m["receiver"].get("accepted", 0)
         m["accepted_fraction"] = acc / max(1, m["decode"].get("ok", 0))
+        m["mean_accepted_interval"] = ((self.accept_t[1] - self.accept_t[0]) / (acc - 1)
+                                       if self.accept_t and acc > 1 else None)
         return m
 
     def write(self, out, metrics):

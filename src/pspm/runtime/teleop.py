@@ -76,8 +76,7 @@ def merge(out, cfg):
                       stale=rec.get("stale", 0), duplicates=rec.get("duplicates", 0),
                       lost=max(0, ms["packets_sent"] - mr["decode"].get("ok", 0)),
                       accepted_fraction=acc / max(1, ms["packets_sent"]),
-                      mean_accepted_interval=(float(np.mean(np.diff(events[rcv]["t"])))
-                                              if len(events[rcv]["t"]) > 1 else None),
+                      mean_accepted_interval=mr.get("mean_accepted_interval"),
                       rejected={k: v for k, v in mr["decode"].items() if k != "ok"})
     return Result(config=cfg, t=t, servo=servo, events=events, network=net,
                   saturated_ticks=[0, 0], sent_dE=np.zeros((2, 0))), [s[0] for s in sides]
@@ -175,5 +174,5 @@ def teleop(scenario, out, *, overrides=(), seed=None, partitions=(), plot=True, 
     if plot:
         from pspm.plotting import plot_run
 
-        plot_run(res, out / "figure.png", title=f"{cfg['name']} over UDP (real time): {cfg['description']}")
+        plot_run(res, out / "figure.png", title=f"{cfg['name']}: master and slave processes over UDP, in real time")
     return res, pair
