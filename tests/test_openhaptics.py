@@ -311,3 +311,22 @@ def test_arguments_are_checked_before_any_import(monkeypatch):
         OpenHapticsDevice(dof=2)
     with pytest.raises(ValueError, match="max_force"):
         OpenHapticsDevice(max_force=-1.0)
+
+
+def test_side_with_openhaptics_and_no_libhd_is_a_one_line_error(tmp_path):
+    """`pspm side ... --device openhaptics` without the native library (or the extra): exit 2,
+    one line naming what is missing, nothing written."""
+    import ctypes.util
+
+    if ctypes.util.find_library("HD"):
+        pytest.skip("a real libHD is installed here")
+    out = tmp_path / "side"
+    env = dict(os.environ, PSPM_KEY="ab" * 32, LD_LIBRARY_PATH="")
+    p = subprocess.run([sys.executable, "-m", "pspm", "side", "master", "contact", "--bind", "127.0.0.1:0",
+                        "--peer", "127.0.0.1:9", "--out", str(out), "--device", "openhaptics"],
+                       capture_output=True, text=True, env=env, timeout=60)
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("pspm: error:")
+    assert "libHD" in lines[0] or "openhaptics" in lines[0]
+    assert not out.exists()

@@ -183,6 +183,13 @@ def main(argv=None):
     except ConfigError as exc:
         print(f"pspm: error: {exc}", file=sys.stderr)
         return 2
+    except ImportError as exc:       # an optional part (extra) or its native library is missing
+        from pspm.runtime.openhaptics import DependencyNotInstalled
+
+        if not isinstance(exc, DependencyNotInstalled):
+            raise
+        print(f"pspm: error: {exc}", file=sys.stderr)
+        return 2
     except OSError as exc:
         print(f"pspm: error: {exc}", file=sys.stderr)
         return 2
