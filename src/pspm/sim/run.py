@@ -80,7 +80,7 @@ def phase_arrays(op, n):
         amp[i] = axes(p.get("amp", 0.0), n)
         force[i] = axes(p.get("force", 0.0), n)
         freq[i] = p.get("freq", 0.0)
-    t1[-1] = np.inf            # the last phase lasts to the end of the run
+    # the last phase lasts to the end of the run (a move there ends at its target at `until`)
     return t1, kind, target, amp, freq, force
 
 
