@@ -2,6 +2,7 @@
 
 Layers (lower never import higher): ``core`` (Algorithm 1) -> ``dynamics``, ``network`` ->
 ``scenarios`` (configs) -> ``sim`` (the simulator driver) -> ``analysis`` -> ``plotting`` ->
-``reproduce``, ``bench``, ``cli``.
+``runner`` (one run to a directory), ``reproduce``, ``bench``; ``runtime`` (the real-time
+driver over UDP); ``cli`` on top.
 """
 __version__ = "0.1.0"

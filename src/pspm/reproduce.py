@@ -168,7 +168,7 @@ def find_verifier():
 
 def reproduce(out, *, seed=None, names=SCENARIOS):
     """Run the scenarios into ``out`` and write ``out/report.md``; True if every claim passes."""
-    from pspm.cli import run_scenario
+    from pspm.runner import run_scenario
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,52 @@
+"""One scenario run from name to run directory: resolve, simulate, analyse, write, plot.
+
+The driver behind ``pspm run`` and ``pspm reproduce``; may import every layer below it.
+"""
+from pathlib import Path
+
+
+def format_summary(m):
+    """The summary lines of a run's metrics, as `pspm run` prints them."""
+    lines = [f"  passivity margin       {m['passivity_margin']:.4g} J (>= 0: passive)"]
+    if "hybrid_passivity_margin" in m:
+        lines.append(f"  hybrid passivity (8)   min port work + V(0) = {m['hybrid_passivity_margin']:.4g} J (>= 0); "
+                     f"{m['ve_steps']} VE steps, mean T {1e3 * m['ve_T_mean']:.1f} ms")
+    for s in (1, 2):
+        eff = m[f"harvest_efficiency{s}"]
+        mod = 100 * (m[f"modulated_fraction{s}"] or 0)
+        lines.append(f"  side {s}: events {m[f'events{s}']}, modulated {mod:.1f} %, "
+                     f"harvest efficiency {'-' if eff is None else f'{eff:.3f}'}, "
+                     f"sent/received/discarded {m[f'energy_sent{s}']:.4g}/{m[f'energy_received{s}']:.4g}/"
+                     f"{m[f'energy_discarded{s}']:.4g} J")
+    for d, st in m["network"].items():
+        mi = st["mean_accepted_interval"]
+        lines.append(f"  network {d}: sent {st['sent']}, arrived {st['arrived']}, accepted {st['accepted']} "
+                     f"({100 * st['accepted_fraction']:.1f} %), stale {st['stale']}, duplicates {st['duplicates']}, "
+                     f"lost {st['lost']}, mean accepted interval {'-' if mi is None else f'{1e3 * mi:.1f} ms'}")
+    if m.get("force_ratio") is not None:
+        lines.append(f"  force ratio f1/f2      {m['force_ratio']:.4g} (expected {m['force_ratio_expected']:.4g})")
+    lines.append(f"  energy in flight       max {m['energy_in_flight_max']:.4g} J, "
+                 f"final {m['energy_in_flight_final']:.4g} J")
+    lines.append(f"  final |x1 - x2|        {m['final_abs_x1_minus_x2']:.4g}")
+    return "\n".join(lines)
+
+
+def run_scenario(name, out, *, seed=None, overrides=(), plot=True, quiet=False):
+    """Resolve, simulate, analyse and write one run; returns (result, metrics)."""
+    from pspm.analysis import compute_metrics
+    from pspm.scenarios import resolve
+    from pspm.sim import simulate
+    from pspm.sim.output import write_run
+
+    cfg = resolve(name, overrides, seed=seed)
+    res = simulate(cfg)
+    metrics = compute_metrics(res)
+    write_run(res, out, metrics)
+    if plot:
+        from pspm.plotting import plot_run
+
+        plot_run(res, Path(out) / "figure.png")
+    if not quiet:
+        print(f"{cfg['name']}: {cfg['duration']:g} s simulated -> {out}")
+        print(format_summary(metrics))
+    return res, metrics
