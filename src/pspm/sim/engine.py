@@ -159,7 +159,7 @@ def run_loop(n_ticks, nsub, Ts, period_ticks, model, mp, fric, flim, K, B, x0,
         t = it * Ts
         for s in range(2):
             if haptic and s == 1:
-                # -- VE updates due by this tick (T_k >= the servo period: at most one)
+                # -- VE updates due by this tick (one, or several if T_k < the servo period)
                 while kv < nK and ve_t[kv] <= t + 1e-12:
                     tk = ve_t[kv]
                     x[1, :] = xn; v[1, :] = vn
