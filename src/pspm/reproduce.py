@@ -208,6 +208,20 @@ def reproduce(out, *, seed=None, names=SCENARIOS):
              "| scenario | paper | claim | measured | result |", "|---|---|---|---|---|"]
     for name, fig, claim, text, ok in rows:
         lines.append(f"| `{name}` | {fig} | {claim} | {text} | {'pass' if ok else '**FAIL**'} |")
+    lines += ["", "Measured in every run (side 1 / side 2): PSPM events, events with ybar != y, the "
+              "harvesting efficiency sum D_min / sum D of eq. (5) ('range', in use unless `pspm.dmin = "
+              "samples`) and of the servo-samples bound, the energy in flight (sent as dE_x, not yet "
+              "credited) and the final distance of the two positions.", "",
+              "| scenario | events | modulated | efficiency (5) | efficiency samples | in flight max | final x1 - x2 |",
+              "|---|---|---|---|---|---|---|"]
+    f3 = lambda v: "-" if v is None else f"{v:.3f}"
+    for name in names:
+        m = runs[name]["metrics"]
+        pair = lambda key, fmt=f3, m=m: " / ".join(fmt(m[f"{key}{s}"]) for s in (1, 2))
+        pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"
+        lines.append(f"| `{name}` | {pair('events', str)} | {pair('modulated_fraction', pct)} | "
+                     f"{pair('harvest_efficiency_range')} | {pair('harvest_efficiency_samples')} | "
+                     f"{m['energy_in_flight_max']:.3g} J | {m['final_abs_x1_minus_x2']:.2g} |")
     lines.append("")
     for name in names:
         cfg = runs[name]["result"].config
