@@ -44,7 +44,8 @@ class RealLike(SimDevice):
 
 def run_side(device_cls, stall):
     # the operator moves the master during the whole run, so the state changes every tick
-    cfg = resolve("teleop-demo", ["duration=1.0", 'operator.phases=[{until=1.0, kind="move", target=0.0}, {until=2.0, kind="hold"}]'])
+    phases = 'operator.phases=[{until=1.0, kind="move", target=0.0}, {until=2.0, kind="hold"}]'
+    cfg = resolve("teleop-demo", ["duration=1.0", phases])
     fc = FakeClock(stall)
     dev = device_cls(cfg, 1)
     with Side(cfg, 1, bind=("127.0.0.1", 0), peer=("127.0.0.1", 9), key=wire.INSECURE_KEY, device=dev,
