@@ -585,3 +585,24 @@ def test_cli_signal_stops_cleanly(sig, tmp_path):
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.bind(addr)
         s.close()
+
+
+def test_partition_counted_from_the_first_datagram():
+    """partition_from="first": the window starts at the first datagram, not at the relay's start."""
+    from pspm.runtime.relay import Relay
+    from pspm.scenarios import resolve
+
+    cfg = resolve("contact", ['network.delay={kind="constant", min=0.0, max=0.0}'])
+    now = [100.0]
+    clock = lambda: now[0]
+    with Relay(cfg=cfg, listen_master=("127.0.0.1", 0), listen_slave=("127.0.0.1", 0),
+               master_addr=("127.0.0.1", 9), slave_addr=("127.0.0.1", 9), partitions=[(1.0, 2.0)],
+               clock=clock, partition_from="first") as r:
+        r.run(duration=0.0)                    # the relay starts at t = 100 s
+        for t in (105.0, 105.5, 106.2, 106.9, 107.5):   # first datagram at 105 s: window 106-107 s
+            r._admit(0, b"x", t)
+        st = r.stats()["1->2"]
+    assert st["partitioned"] == 2
+    with pytest.raises(ValueError, match="partition_from"):
+        Relay(cfg=cfg, listen_master=("127.0.0.1", 0), listen_slave=("127.0.0.1", 0),
+              master_addr=("127.0.0.1", 9), slave_addr=("127.0.0.1", 9), partition_from="later")

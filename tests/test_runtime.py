@@ -289,9 +289,9 @@ def test_peer_absent_robot_holds_still_and_passive(tmp_path, verify_run):
 PARTITION_SETS = ("duration=10", "pspm.iir=false",
                   ('operator.phases=[{until=0.5, kind="release"}, {until=7.0, kind="move", target=-0.015}, '
                    '{until=10.0, kind="hold"}]'))
-#: the relay's window [s after the relay's start].  The sides start their clocks 1-3 s after the
-#: relay (imports and warm-up on a loaded host), so a window at 2-4 s would mostly fall before
-#: the master runs; 4-6 s lands mid-run, while the master moves, for any start-up lag up to 3.5 s.
+#: the relay's window [s after its first datagram: teleop passes --partition-from first].  The
+#: master starts up to ~2 s after the slave (imports and warm-up on a loaded host); 4-6 s lands
+#: mid-run, while the master moves, whatever that lag.
 PARTITION = "4:6"
 
 

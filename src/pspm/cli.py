@@ -112,8 +112,7 @@ def _parser():
     tp.add_argument("--seed", type=int, default=None)
     tp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     tp.add_argument("--partition", action="append", default=[], metavar="T0:T1",
-                    help="the relay drops everything between T0 and T1 [s] after its start "
-                         "(the sides start 1-3 s after the relay)")
+                    help="the relay drops everything between T0 and T1 [s] after the first datagram")
     tp.add_argument("--no-plot", action="store_true")
     sub.add_parser("relay", help="UDP relay applying a scenario's channel model (see `pspm relay --help`)",
                    add_help=False)

@@ -139,14 +139,17 @@ class Relay:
         Seed of ``numpy.random.default_rng``; default ``cfg["seed"]``.  Each direction has its
         own stream, so the fate of the k-th datagram of a direction depends only on the seed.
     partitions : sequence of (float, float)
-        Windows [t0, t1) [s] since the start of the first ``run`` during which every arriving
-        datagram is dropped.
+        Windows [t0, t1) [s] during which every arriving datagram is dropped, counted from the
+        start of the first ``run`` or, with ``partition_from="first"``, from the first datagram
+        (the sides of a teleoperator start a few seconds after their relay).
+    partition_from : {"start", "first"}
+        The origin of the partition windows.
     clock : callable
         Monotonic clock [s] (injected for tests); default ``time.monotonic``.
     """
 
     def __init__(self, *, cfg, listen_master, listen_slave, master_addr, slave_addr, seed=None,
-                 partitions=(), clock=time.monotonic):
+                 partitions=(), clock=time.monotonic, partition_from="start"):
         net = cfg["network"]
         self._spec = load_delay_spec(net["delay"])
         self._loss = float(net["loss"])
@@ -159,6 +162,10 @@ class Relay:
         self._queue = []                       # heap of (due [s], tie-break, direction, datagram)
         self._tie = itertools.count()
         self._t0 = None
+        if partition_from not in ("start", "first"):
+            raise ValueError(f"partition_from: must be 'start' or 'first', got {partition_from!r}")
+        self._from_first = partition_from == "first"
+        self._t_first = None
         self._stop = threading.Event()
         self._run_lock = threading.Lock()
         self._socks, self._wake, self._sel = [], [], None
@@ -310,7 +317,9 @@ class Relay:
         st = self._stats[d]
         seq = self._index[d]
         self._index[d] += 1
-        age = t - self._t0
+        if self._t_first is None:
+            self._t_first = t
+        age = t - (self._t_first if self._from_first else self._t0)
         if any(t0 <= age < t1 for t0, t1 in self.partitions):
             st["partitioned"] += 1
         else:
@@ -390,6 +399,8 @@ def _parser():
                    help="stop after S seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--partition", action="append", default=[], type=_partition_arg, metavar="T0:T1",
                    help="drop every datagram arriving between T0 and T1 s after start (repeatable)")
+    p.add_argument("--partition-from", choices=("start", "first"), default="start",
+                   help="count the partition windows from the relay's start or its first datagram")
     p.add_argument("--stats", metavar="FILE", default=None, help="write the counts as JSON on exit")
     return p
 
@@ -447,7 +458,8 @@ def _relay_main(a, stop, relays):
     try:
         cfg = resolve(a.config, a.overrides, seed=a.seed)
         relay = Relay(cfg=cfg, listen_master=a.listen_master, listen_slave=a.listen_slave,
-                      master_addr=a.master, slave_addr=a.slave, partitions=a.partition)
+                      master_addr=a.master, slave_addr=a.slave, partitions=a.partition,
+                      partition_from=a.partition_from)
     except (ConfigError, ValueError) as exc:        # ValueError: a delay trace that does not parse
         _err(exc)
         return 2

@@ -116,8 +116,8 @@ def teleop(scenario, out, *, overrides=(), seed=None, partitions=(), plot=True, 
     relay = [python, "-m", "pspm", "relay", "--config", str(scenario), *sets,
              "--listen-master", f"{loop}:{r_master}", "--listen-slave", f"{loop}:{r_slave}",
              "--master", f"{loop}:{p_master}", "--slave", f"{loop}:{p_slave}", "--stats", str(out / "relay.json")]
-    for t0, t1 in partitions:
-        relay += ["--partition", f"{t0}:{t1}"]
+    for t0, t1 in partitions:      # counted from the first datagram: the sides start later
+        relay += ["--partition", f"{t0}:{t1}", "--partition-from", "first"]
     for role in ("master", "slave"):
         (out / role / "progress.json").unlink(missing_ok=True)
     procs = {}
