@@ -228,3 +228,13 @@ def test_passivity_series_definition():
     assert np.allclose(V, Vm, rtol=1e-12, atol=1e-15)
     assert np.allclose(W, Wm, rtol=1e-12, atol=1e-15)
     assert np.allclose(sv["ke"][0], 0.5 * res.config["master"]["mass"] * sv["v"][0][:, 0] ** 2, rtol=1e-12, atol=0)
+
+
+def test_dissipation_sums_match_the_event_log():
+    """The loop's running sums (available without logging) equal the sums of the event log."""
+    res = simulate_scenario("stabilize", "duration=4.0")
+    for s in range(2):
+        e = res.events[s]
+        want = [e["Dmin_range"].sum(), e["Dmin_samples"].sum(), e["D"].sum()]
+        np.testing.assert_allclose(res.dissipation_sums[s], want, rtol=1e-12, atol=1e-15)
+        assert 0.0 < want[0] <= want[2] and want[1] <= want[2] * (1 + 1e-9)

@@ -8,7 +8,7 @@ the slave); ``openhaptics`` drives a PHANTOM through pyOpenHaptics (optional ext
 """
 import numpy as np
 
-from pspm.dynamics.interaction import PUSH, RELEASE, hand_reference, phase_advance
+from pspm.dynamics.interaction import PUSH, RELEASE, hand_reference, operator_force, phase_advance, wall_force
 from pspm.dynamics.plant import plant_tick
 from pspm.dynamics.robots import kinetic_energy
 from pspm.sim.run import axes, model_params, phase_arrays
@@ -91,14 +91,11 @@ class SimDevice:
         f = self.push.copy()
         x, v = self.x[0], self.v[0]
         if self.grasp:
-            f += self.Kh * (self.xh - x) + self.Bh * (self.vh - v)
+            for i in range(self.dof):
+                f[i] += operator_force(self.Kh[i], self.Bh[i], self.xh[i], self.vh[i], x[i], v[i])
         on, axis, ws, wx, wk, wb = self.wall
         if on:
-            p = ws * (x[axis] - wx)
-            if p > 0.0:
-                push = wk * p + wb * ws * v[axis]
-                if push > 0.0:
-                    f[axis] -= ws * push
+            f[axis] += wall_force(ws, wx, wk, wb, x[axis], v[axis])
         return f
 
     def read(self):

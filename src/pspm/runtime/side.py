@@ -345,9 +345,9 @@ class Side:
              "one_way_delay_p50": float(np.percentile(d, 50)) if len(d) else None,
              "one_way_delay_p99": float(np.percentile(d, 99)) if len(d) else None,
              "one_way_delay_max": float(d.max()) if len(d) else None,
-             "energy_sent": float(ev[:, 8].sum()) if len(ev) else 0.0,
-             "energy_received": float(ev[:, 4].sum()) if len(ev) else 0.0,
-             "energy_discarded": float(ev[:, 9].sum()) if len(ev) else 0.0,
+             "energy_sent": float(ev[:, self.events.cols.index("dEx")].sum()),
+             "energy_received": float(ev[:, self.events.cols.index("dEy")].sum()),
+             "energy_discarded": float(ev[:, self.events.cols.index("dEd")].sum()),
              "session": f"{self.session:016x}"}
         acc = m["receiver"].get("accepted", 0)
         m["accepted_fraction"] = acc / max(1, m["decode"].get("ok", 0))

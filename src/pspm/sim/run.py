@@ -47,7 +47,9 @@ class Result:
     network: dict
     saturated_ticks: list
     sent_dE: np.ndarray
-    dissipation_sums: np.ndarray = field(default=None)   # (2, 3): sum Dmin range, samples, D
+    # (2, 3): sums of D_min (range), D_min (samples) and D over all events; kept by the loop even
+    # without per-tick logs, so sweeps can measure harvesting efficiency without the event log
+    dissipation_sums: np.ndarray = field(default=None)
     ve: dict | None = None     # haptic mode: per VE step k, t, T, E (K,), x, v, x_next, v_next, f, ybar (K, n)
 
 
