@@ -20,6 +20,11 @@ def _cmd_list(a):
 
 def _cmd_run(a):
     from pspm.runner import run_scenario
+    from pspm.scenarios import ConfigError, resolve
+
+    if resolve(a.scenario, a.set, seed=a.seed)["operator"]["mode"] == "mouse":
+        raise ConfigError("operator.mode: 'mouse' is for the live runtime (pspm teleop/side --dashboard); the "
+                          "simulator plays operator.phases ('script')")
 
     run_scenario(a.scenario, a.out, seed=a.seed, overrides=a.set, plot=not a.no_plot)
     return 0
@@ -131,6 +136,18 @@ def _realtime_args(p):
                    help=f"with --realtime: the SCHED_FIFO priority, {lo}..{hi} (default {DEFAULT_PRIORITY})")
 
 
+def _dashboard_args(p):
+    p.add_argument("--dashboard", action="store_true",
+                   help="serve the live dashboard (a local web page: plots, the mouse operator, controls); the run "
+                   "waits for Start on the page")
+    p.add_argument("--port", type=_int_arg("--port"), default=None, metavar="P",
+                   help="with --dashboard: the page's TCP port (default 8765; 0: any free port)")
+    p.add_argument("--dashboard-host", default=None, metavar="H",
+                   help="with --dashboard: the address to bind (default 127.0.0.1); anywhere but loopback the URL "
+                   "carries a random access token, and a request without it gets 403")
+    p.add_argument("--open", action="store_true", help="with --dashboard: open the page in the web browser")
+
+
 def _duration(text):
     """--duration: a finite number of seconds > 0 (checked before anything opens)."""
     try:
@@ -194,8 +211,18 @@ def _cmd_teleop(a):
             check_priority(DEFAULT_PRIORITY if a.realtime_priority is None else a.realtime_priority)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
+    from pspm.dashboard.launch import check_options
+
+    try:
+        check_options(dashboard=a.dashboard, port=a.port, host=a.dashboard_host, open_browser=a.open)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    dashboard = None
+    if a.dashboard:
+        dashboard = {"host": a.dashboard_host, "port": a.port, "open": a.open}
     res, pair = teleop(a.scenario, a.out, overrides=a.set, seed=a.seed, partitions=parts, plot=not a.no_plot,
-                       device=a.device, realtime=a.realtime, realtime_priority=a.realtime_priority)
+                       device=a.device, realtime=a.realtime, realtime_priority=a.realtime_priority,
+                       dashboard=dashboard)
     print(f"{res.config['name']}: {res.config['duration']:g} s in real time over UDP -> {a.out}")
     print(format_summary(pair["metrics"]))
     for d, st in pair["metrics"]["network"].items():
@@ -254,6 +281,8 @@ def _parser():
     sd.add_argument("--progress", action="store_true", help="write OUT/progress.json twice a second")
     sd.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     _realtime_args(sd)
+    _dashboard_args(sd)
+    sd.add_argument("--dashboard-link", default=None, help=argparse.SUPPRESS)   # pspm teleop's own dashboard
     sd.add_argument("--realtime-cpu", type=_int_arg("--realtime-cpu"), default=None, metavar="N",
                     help="with --realtime: the CPU to pin the loop to (default: the last one allowed)")
     tp = sub.add_parser("teleop", help="slave, relay and master on loopback in real time")
@@ -267,6 +296,7 @@ def _parser():
     tp.add_argument("--device", default="sim", choices=("sim", "simhw"),
                     help="the two sides' device backend (see pspm side --help)")
     _realtime_args(tp)
+    _dashboard_args(tp)
     sub.add_parser("relay", help="UDP relay applying a scenario's channel model (see `pspm relay --help`)",
                    add_help=False)
     b = sub.add_parser("bench", help="real-time factor of the simulation core, costs of the transport")
@@ -335,10 +365,11 @@ def main(argv=None):
         print(f"pspm: error: {exc}", file=sys.stderr)
         return 2
     except ImportError as exc:       # an optional part (extra) or its native library is missing
+        from pspm.dashboard import DependencyNotInstalled as DashboardDependencyNotInstalled
         from pspm.runtime.openhaptics import DependencyNotInstalled
         from pspm.sweep.store import DependencyNotInstalled as SweepDependencyNotInstalled
 
-        if not isinstance(exc, (DependencyNotInstalled, SweepDependencyNotInstalled)):
+        if not isinstance(exc, (DependencyNotInstalled, SweepDependencyNotInstalled, DashboardDependencyNotInstalled)):
             raise
         print(f"pspm: error: {exc}", file=sys.stderr)
         return 2

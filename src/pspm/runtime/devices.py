@@ -37,6 +37,7 @@ from pspm.dynamics.interaction import (
 from pspm.dynamics.plant import plant_scratch, plant_tick
 from pspm.dynamics.robots import kinetic_energy
 from pspm.dynamics.sensor import read_encoder, velocity_alpha
+from pspm.runtime.mouse import MouseHand
 from pspm.sim.run import axes, model_params, phase_arrays
 
 SIDE_NAMES = {1: "master", 2: "slave"}
@@ -111,6 +112,8 @@ class SimDevice:
         self.xh, self.vh, self.push = np.zeros(n), np.zeros(n), np.zeros(n)
         self.xh_sub, self.vh_sub = np.zeros((self.nsub, n)), np.zeros((self.nsub, n))
         self.grasp = False
+        # operator.mode = "mouse": the hand's reference comes from the dashboard's pointer
+        self.hand = MouseHand(cfg) if self.operator and op["mode"] == "mouse" else None
         self.scratch = plant_scratch(n)
         self.M = np.zeros((n, n))
         self.t = 0.0
@@ -134,6 +137,9 @@ class SimDevice:
 
     def _script(self, t):
         if not self.operator:
+            return
+        if self.hand is not None:          # a person at the dashboard: grasp while the button is down
+            self.grasp = self.hand.over_tick(self.xh, self.vh, self.xh_sub, self.vh_sub)
             return
         t1, kind, target, amp, freq, force = self.ph
         self.ph_i, self.ph_t0 = phase_advance(t, self.ph_i, t1, kind, target, amp, freq, self.ph_t0, self.hand_start,

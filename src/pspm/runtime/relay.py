@@ -9,6 +9,13 @@ each side sees the relay at the address it sends to.  Datagrams are never parsed
 holds no key: wire format 2 is sealed end to end): empty, garbage and 64 KiB datagrams are
 forwarded like any other.  During a partition window every datagram that arrives is dropped.
 
+Live control (``--control PATH``, used by the dashboard of ``pspm teleop``): a Unix datagram
+socket (in a private directory: only this user reaches it) takes JSON commands ``{"cmd":
+"relay", "delay_min": S, "delay_max": S, "loss": P, "duplicate": P}`` (any of the four) that
+change the channel model from the next datagram on; each is checked (``check_channel``), and
+the sender gets one JSON datagram back: ``{"ok": true, "channel": {...}}`` or ``{"ok": false,
+"error": ONE LINE}``.  Every change is recorded in the stats (``channel_changes``).
+
 Against floods: each socket is connected to its one configured peer (``listen_master`` to the
 master, ``listen_slave`` to the slave), so the kernel drops datagrams from any other address
 before the relay sees them, and nothing is ever sent anywhere else; the queue of copies in
@@ -51,6 +58,12 @@ POLL = 0.05
 BURST = 256
 #: socket buffer asked for [bytes]: bursts of small datagrams must not overflow the kernel queue
 SOCKET_BUFFER = 4 * 1024 * 1024
+#: largest control command [bytes]
+CONTROL_MAX = 1024
+#: the fields of a live channel change and their bounds
+CHANNEL_KEYS = ("delay_min", "delay_max", "loss", "duplicate")
+#: the longest one-way delay a live change may set [s]
+DELAY_MAX = 10.0
 #: most copies in flight, both directions together (genuine traffic: 2 x 200 datagrams/s x the
 #: longest delay x 2 copies, ~600 at 0.7 s), and most bytes they may hold
 QUEUE_MAX = 8192
@@ -99,6 +112,48 @@ def check_partitions(partitions):
             raise ValueError(f"partitions[{i}]: need finite 0 <= t0 < t1 [s], got ({t0:g}, {t1:g})")
         out.append((t0, t1))
     return tuple(out)
+
+
+def check_channel(cmd, current):
+    """A live change of the channel model, checked: ``cmd`` a dict with any of ``CHANNEL_KEYS``
+    (and ``"cmd": "relay"``), ``current`` the channel now (``Relay.channel()``).
+
+    Returns
+    -------
+    dict
+        The new channel: ``{"delay": {"kind": "uniform", "min": S, "max": S}, "loss": P,
+        "duplicate": P}`` (a delay given switches a trace to a uniform delay).
+
+    Raises
+    ------
+    ValueError
+        One line naming the field and what is allowed.
+    """
+    if not isinstance(cmd, dict):
+        raise ValueError("relay: expected a JSON object")
+    bad = set(cmd) - set(CHANNEL_KEYS) - {"cmd"}
+    if bad:
+        raise ValueError(f"relay: unknown field {sorted(bad)[0][:40]!r}; allowed: {', '.join(CHANNEL_KEYS)}")
+    if not any(k in cmd for k in CHANNEL_KEYS):
+        raise ValueError(f"relay: give at least one of {', '.join(CHANNEL_KEYS)}")
+    for k in CHANNEL_KEYS:
+        if k in cmd:
+            v = cmd[k]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"relay.{k}: expected a finite number, got {str(v)[:40]!r}")
+            hi = DELAY_MAX if k.startswith("delay") else 1.0
+            if not 0.0 <= v <= hi:
+                unit = " s" if k.startswith("delay") else ""
+                raise ValueError(f"relay.{k}: must be in [0, {hi:g}]{unit}, got {v:g}")
+    d = dict(current["delay"])
+    if "delay_min" in cmd or "delay_max" in cmd:
+        lo = float(cmd.get("delay_min", d["min"]))
+        hi = float(cmd.get("delay_max", d["max"]))
+        if hi < lo:
+            raise ValueError(f"relay.delay_max: must be >= delay_min ({lo:g} s), got {hi:g}")
+        d = {"kind": "uniform", "min": lo, "max": hi}
+    return {"delay": d, "loss": float(cmd.get("loss", current["loss"])),
+            "duplicate": float(cmd.get("duplicate", current["duplicate"]))}
 
 
 def _sockaddr(name, addr, *, family=socket.AF_UNSPEC, passive=False):
@@ -169,8 +224,9 @@ class Relay:
 
     def __init__(self, *, cfg, listen_master, listen_slave, master_addr, slave_addr, seed=None,
                  partitions=(), clock=time.monotonic, partition_from="start", queue_max=QUEUE_MAX,
-                 queue_bytes=QUEUE_BYTES):
+                 queue_bytes=QUEUE_BYTES, control=None):
         net = cfg["network"]
+        self._delay = {k: v for k, v in net["delay"].items()}
         self._spec = load_delay_spec(net["delay"])
         self._loss = float(net["loss"])
         self._duplicate = float(net["duplicate"])
@@ -190,6 +246,9 @@ class Relay:
         self._stop = threading.Event()
         self._run_lock = threading.Lock()
         self._socks, self._wake, self._sel = [], [], None
+        self._control = None
+        self.control_stats = {"applied": 0, "refused": 0, "last_error": None}
+        self.channel_changes = []          # (clock time [s], the channel set)
         try:
             self._socks = [_bind("listen_master", listen_master)]
             self._socks.append(_bind("listen_slave", listen_slave))
@@ -211,6 +270,14 @@ class Relay:
             for d, s in enumerate(self._socks):
                 self._sel.register(s, selectors.EVENT_READ, d)
             self._sel.register(self._wake[0], selectors.EVENT_READ, None)
+            if control is not None:
+                self._control = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+                try:
+                    self._control.bind(str(control))
+                except OSError as exc:
+                    raise OSError(exc.errno, f"relay --control: cannot bind {control}: {exc.strerror or exc}") from None
+                self._control.setblocking(False)
+                self._sel.register(self._control, selectors.EVENT_READ, "control")
         except BaseException:
             self.close()
             raise
@@ -232,6 +299,14 @@ class Relay:
                 self._sel = None
             for s in self._socks + self._wake:
                 s.close()
+            if self._control is not None:
+                path = self._control.getsockname()
+                self._control.close()
+                self._control = None
+                try:
+                    os.unlink(path)
+                except (OSError, TypeError):
+                    pass
             self._socks, self._wake = [], []
             self._queue.clear()
             self._bytes = 0
@@ -261,6 +336,53 @@ class Relay:
     def pending(self):
         """Copies waiting for their send time."""
         return len(self._queue)
+
+    def channel(self):
+        """The channel model now: {"delay": {kind, min, max[, file]}, "loss", "duplicate"}."""
+        return {"delay": {k: v for k, v in self._delay.items()}, "loss": self._loss, "duplicate": self._duplicate}
+
+    def set_channel(self, **change):
+        """Change the channel model from the next datagram on (``check_channel``'s fields:
+        ``delay_min``, ``delay_max`` [s], ``loss``, ``duplicate``); ValueError on a bad value,
+        nothing changed.  Returns the new channel."""
+        new = check_channel(change, self.channel())
+        self._delay = new["delay"]
+        self._spec = load_delay_spec(new["delay"])
+        self._loss, self._duplicate = new["loss"], new["duplicate"]
+        self.channel_changes.append((self._clock(), self.channel()))
+        return self.channel()
+
+    def _on_control(self):
+        for _ in range(16):
+            try:
+                data, addr = self._control.recvfrom(CONTROL_MAX + 1)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            try:
+                if len(data) > CONTROL_MAX:
+                    raise ValueError(f"relay: a command is at most {CONTROL_MAX} bytes, got {len(data)}")
+                try:
+                    cmd = json.loads(data)
+                except (ValueError, UnicodeDecodeError):
+                    raise ValueError("relay: expected a JSON object") from None
+                if isinstance(cmd, dict) and cmd.get("cmd", "relay") != "relay":
+                    raise ValueError(f"relay: cmd must be 'relay', got {str(cmd.get('cmd'))[:40]!r}")
+                ch = self.set_channel(**{k: v for k, v in cmd.items() if k != "cmd"}) if isinstance(cmd, dict) \
+                    else check_channel(cmd, self.channel())
+                reply = {"ok": True, "channel": ch}
+                self.control_stats["applied"] += 1
+            except (ValueError, TypeError) as exc:
+                msg = str(exc).splitlines()[0] if str(exc) else "relay: bad command"
+                reply = {"ok": False, "error": msg}
+                self.control_stats["refused"] += 1
+                self.control_stats["last_error"] = msg
+            if addr:
+                try:
+                    self._control.sendto(json.dumps(reply).encode(), addr)
+                except OSError:
+                    pass        # the asker is gone: nothing to tell
 
     def stats(self):
         """Counts per direction ``"1->2"``, ``"2->1"``.
@@ -323,6 +445,8 @@ class Relay:
                 for key, _ in self._sel.select(max(timeout, 0.0)):
                     if key.data is None:
                         self._drain_wake()
+                    elif key.data == "control":
+                        self._on_control()
                     else:
                         self._receive(key.data)
         finally:
@@ -446,6 +570,9 @@ def _parser():
     p.add_argument("--partition-from", choices=("start", "first"), default="start",
                    help="count the partition windows from the relay's start or its first datagram")
     p.add_argument("--stats", metavar="FILE", default=None, help="write the counts as JSON on exit")
+    p.add_argument("--control", metavar="PATH", default=None,
+                   help="a Unix datagram socket to bind for live changes of delay, loss and duplication (JSON "
+                   "commands; put it in a directory only you can reach)")
     return p
 
 
@@ -503,7 +630,7 @@ def _relay_main(a, stop, relays):
         cfg = resolve(a.config, a.overrides, seed=a.seed)
         relay = Relay(cfg=cfg, listen_master=a.listen_master, listen_slave=a.listen_slave,
                       master_addr=a.master, slave_addr=a.slave, partitions=a.partition,
-                      partition_from=a.partition_from)
+                      partition_from=a.partition_from, control=a.control)
     except (ConfigError, ValueError) as exc:        # ValueError: a delay trace that does not parse
         _err(exc)
         return 2
@@ -526,7 +653,9 @@ def _relay_main(a, stop, relays):
               file=sys.stderr, flush=True)
         t_start = time.monotonic()
         relay.run(duration=a.duration, stop_event=stop)
-        doc.update(elapsed=time.monotonic() - t_start, pending=relay.pending, stats=relay.stats())
+        doc.update(elapsed=time.monotonic() - t_start, pending=relay.pending, stats=relay.stats(),
+                   control=relay.control_stats, channel=relay.channel(),
+                   channel_changes=[{"t": t, **ch} for t, ch in relay.channel_changes])
     if a.stats is not None:
         try:
             _write_stats(a.stats, doc)

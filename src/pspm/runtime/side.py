@@ -23,6 +23,7 @@ authenticated copy received) from which ``pspm teleop`` counts the pair's losses
 them in a ``finally``: an exception, a fault or a signal (SIGINT, SIGTERM, SIGHUP) never loses
 the run.
 """
+import contextlib
 import gc
 import json
 import os
@@ -121,11 +122,16 @@ class Side:
         Entered by ``run`` once the compiled code is loaded, just before the clock starts
         (SCHED_FIFO, mlockall, one CPU, as far as granted: ``metrics()["realtime"]``), left by
         ``close``.  None: a normal process.
+    link : dashlink.SideLink, optional
+        The live dashboard's link: the run waits for its ``start``, publishes a snapshot of the
+        loop every few ticks without ever waiting on it, and takes its commands (stop, PSPM on
+        or off, the mouse operator's pointer).  Closed by ``close``.
     """
 
     def __init__(self, cfg, side, *, bind, peer, key, device="sim", clock=time.monotonic, sleep=time.sleep,
-                 insecure=False, realtime=None):
+                 insecure=False, realtime=None, link=None):
         self.cfg, self.side = cfg, side
+        self.link = link
         self.realtime = realtime
         self._frozen = False
         self.name = SIDE_NAMES[side]
@@ -185,6 +191,7 @@ class Side:
         if self.has_enc:
             for c in ("xr", "vr"):
                 cols += axis_names(f"{c}{side}", n)
+        cols.append(f"enabled{side}")     # pspm.enabled at this tick (the dashboard switches it live)
         self.servo = _Table(cols, cap=int(cfg["duration"] / self.Ts) + 16)
         ecols = ["side", "k", "t", *EVENT_SCALARS]
         for c in EVENT_AXES:
@@ -223,6 +230,8 @@ class Side:
             try:
                 self.dev.close()
             finally:
+                if self.link is not None:
+                    self.link.close()
                 if self._frozen:
                     gc.unfreeze()
                     self._frozen = False
@@ -386,6 +395,8 @@ class Side:
         duration = self.cfg["duration"] if duration is None else duration
         dev = self.dev
         self._warm_up()
+        if self.link is not None and self.link.wait:
+            self.link.wait_start(self)       # the dashboard's start (or a signal)
         # everything loaded so far (numba, numpy, the device) out of the garbage collector's
         # sight: a full collection over it took 15-45 ms here, a stall in the loop
         gc.collect()
@@ -478,11 +489,13 @@ class Side:
                 Dmin, charge = harvest(self.sampling, acc_s if self.dmin_mode == DMIN_SAMPLES else Dr, Hnet,
                                        self.debt)
                 r = self.events.row()
-                E_prev = self.E if self.enabled else 0.0
+                E_prev = self.E          # frozen while PSPM is off (0 if it never was on)
                 dEy = self._credit(t, pend_in) if self.enabled else 0.0
                 ybp = ybar.copy()
                 self.E, dEx, dEd, dP, Dmin, paid = pspm_event(self.enabled, ynew, x, ybp, K, E_prev, dEy, Dmin,
                                                          charge, self.Ebar, self.echo, ybar)
+                if not self.enabled:
+                    self.E = E_prev      # plain coupling: the reservoir neither fills nor drains
                 self.debt = charge - paid if self.enabled else 0.0   # what the event cannot pay stays a debt
                 self.debt_max = max(self.debt_max, self.debt)
                 self.held_sum += held
@@ -519,12 +532,17 @@ class Side:
                 c += 1
             if self.has_enc:
                 r[c:c + 2 * n] = np.concatenate([x, v])
+            r[-1] = 1.0 if self.enabled else 0.0
+            if self.link is not None:
+                self.link.tick(self, r, it)
             if dev.simulated:
                 dev.advance()
             if progress is not None and now >= next_progress:
                 progress(self, t - t0)
                 next_progress = now + 0.5
             it += 1
+        if self.link is not None:
+            self.link.finish(self)
         return self.metrics(self.clock() - t0)
 
     def metrics(self, wall):
@@ -550,6 +568,8 @@ class Side:
              "held_dissipation": float(self.held_sum), "debt_max": float(self.debt_max),
              "debt_final": float(self.debt), "watchdog": getattr(self.dev, "watchdog", None),
              "watchdog_cuts": int(self.cut_ticks),
+             "pspm_enabled_final": bool(self.enabled),
+             "dashboard": None if self.link is None else self.link.stats(),
              "session": f"{self.session:016x}"}
         acc = m["receiver"].get("accepted", 0)
         m["accepted_fraction"] = acc / max(1, m["decode"].get("ok", 0))
@@ -610,34 +630,59 @@ def side_main(args):
                                echo=lambda line: print(f"pspm side: {line}", file=sys.stderr, flush=True))
         elif cpu is not None or prio is not None:
             raise ValueError("--realtime-priority, --realtime-cpu: only with --realtime")
+        from pspm.dashboard.launch import check_mouse, check_options
+
+        check_options(dashboard=getattr(args, "dashboard", False), port=getattr(args, "port", None),
+                      host=getattr(args, "dashboard_host", None), open_browser=getattr(args, "open", False))
+        check_mouse(cfg, role=args.role, device=args.device,
+                    dashboard=getattr(args, "dashboard", False) or getattr(args, "dashboard_link", None) is not None)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     out = Path(args.out)
-    with Side(cfg, side, bind=bind, peer=peer, key=key, device=args.device, insecure=insecure, realtime=rt) as s:
-        def stop(signum, frame):
-            s.stop = True
-            s.stop_reason = s.stop_reason or f"stopped by {signal.Signals(signum).name}"
-        old = {sig: signal.signal(sig, stop) for sig in STOP_SIGNALS}
-        t0 = time.monotonic()
-        m, failure = None, None
+    with contextlib.ExitStack() as stack:
+        # the live dashboard (--dashboard: its own process) and the side's link to it
+        from pspm.dashboard.launch import for_side
+
         try:
-            out.mkdir(parents=True, exist_ok=True)
-            prog = (lambda side_, el: write_progress(out / "progress.json", side_, el)) if args.progress else None
-            m = s.run(duration=args.duration, progress=prog)
-        except SideFault:
-            pass                          # s.fault says why
-        except BaseException as exc:
-            failure = f"{type(exc).__name__}: {exc}".splitlines()[0]
-            raise
+            link, dash = for_side(args, cfg, args.role, echo=lambda line: print(line, flush=True))
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        if dash is not None:
+            stack.enter_context(dash)
+        s = stack.enter_context(Side(cfg, side, bind=bind, peer=peer, key=key, device=args.device,
+                                     insecure=insecure, realtime=rt, link=link))
+        code = _side_run(s, args, out)
+    return code
+
+
+def _side_run(s, args, out):
+    """The run of ``side_main`` once everything is open: signals, the run, the logs written."""
+    import sys
+
+    def stop(signum, frame):
+        s.stop = True
+        s.stop_reason = s.stop_reason or f"stopped by {signal.Signals(signum).name}"
+    old = {sig: signal.signal(sig, stop) for sig in STOP_SIGNALS}
+    t0 = time.monotonic()
+    m, failure = None, None
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        prog = (lambda side_, el: write_progress(out / "progress.json", side_, el)) if args.progress else None
+        m = s.run(duration=args.duration, progress=prog)
+    except SideFault:
+        pass                          # s.fault says why
+    except BaseException as exc:
+        failure = f"{type(exc).__name__}: {exc}".splitlines()[0]
+        raise
+    finally:
+        # whatever happened, the run so far is written, and says why it did not finish
+        try:
+            if m is None:
+                m = s.metrics(time.monotonic() - t0)
+            s.write(out, m, aborted=s.fault and f"fault: {s.fault}" or failure or s.stop_reason)
         finally:
-            # whatever happened, the run so far is written, and says why it did not finish
-            try:
-                if m is None:
-                    m = s.metrics(time.monotonic() - t0)
-                s.write(out, m, aborted=s.fault and f"fault: {s.fault}" or failure or s.stop_reason)
-            finally:
-                for sig, h in old.items():
-                    signal.signal(sig, h)
+            for sig, h in old.items():
+                signal.signal(sig, h)
     if s.fault is not None:
         print(f"pspm side: fault: {s.fault}", file=sys.stderr)
         return 1

@@ -9,7 +9,9 @@ sequence numbers from the sides' packet logs, the relay's own drop count beside 
 ``DIR/packets.csv`` (the run contract's: a row per packet a side sent, with its authenticated
 arrivals) and one ``DIR/figure.png``.
 """
+import contextlib
 import json
+import math
 import os
 import signal
 import socket
@@ -142,15 +144,47 @@ def _progress_line(out, t_total):
 
 
 def teleop(scenario, out, *, overrides=(), seed=None, partitions=(), plot=True, quiet=False,
-           python=sys.executable, device="sim", realtime=False, realtime_priority=None):
+           python=sys.executable, device="sim", realtime=False, realtime_priority=None, dashboard=None):
     """Run master, relay and slave; returns (merged Result, pair summary dict).
 
     ``device``: the sides' backend (``sim``, ``simhw``); ``realtime``: both sides with
     ``--realtime`` (and ``--realtime-priority``), the slave pinned to the last CPU this process
-    may use and the master to the one before (the same one on a single CPU)."""
-    from pspm.scenarios import resolve
+    may use and the master to the one before (the same one on a single CPU).  ``dashboard``:
+    None, or {"host", "port", "open"}: the live dashboard in a process of its own (its URL
+    printed), the sides waiting for its Start, the relay taking its live channel changes."""
+    from pspm.dashboard.launch import check_mouse
+    from pspm.scenarios import ConfigError, resolve
 
     cfg = resolve(scenario, overrides, seed=seed)            # bad input fails here, before any process
+    try:
+        check_mouse(cfg, role="master", dashboard=dashboard is not None, device=device)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    with contextlib.ExitStack() as stack:
+        dash = None
+        if dashboard is not None:
+            from pspm.dashboard import require
+            from pspm.dashboard.launch import Dashboard
+
+            require()
+            dash = stack.enter_context(Dashboard(scenario=scenario, overrides=overrides, seed=seed,
+                                                 roles=("master", "slave"), host=dashboard.get("host"),
+                                                 port=dashboard.get("port"), relay=True, python=python))
+            print(f"dashboard: {dash.url} (press Start on the page; Ctrl-C to quit)", flush=True)
+            if dashboard.get("open"):
+                import webbrowser
+
+                webbrowser.open(dash.url)
+        res, pair = _teleop(cfg, scenario, out, overrides, seed, partitions, plot, quiet, python, device, realtime,
+                            realtime_priority, dash)
+        if dash is not None:
+            dash.notify({"message": f"run over: the run directory is {out}; the command has exited"})
+            time.sleep(0.5)                       # the page gets it before the server ends
+        return res, pair
+
+
+def _teleop(cfg, scenario, out, overrides, seed, partitions, plot, quiet, python, device, realtime, realtime_priority,
+            dash):
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     p_master, p_slave, r_master, r_slave = free_ports(4)
@@ -172,10 +206,13 @@ def teleop(scenario, out, *, overrides=(), seed=None, partitions=(), plot=True, 
             rt[role] = ["--realtime", *prio, *cpu]
     side = lambda role, bind, peer: [python, "-m", "pspm", "side", role, str(scenario), "--bind", f"{loop}:{bind}",
                                      "--peer", f"{loop}:{peer}", "--out", str(out / role), "--progress",
-                                     "--device", device, *rt[role], *sets]
+                                     "--device", device, *rt[role], *sets,
+                                     *(["--dashboard-link", dash.dir] if dash is not None else [])]
     relay = [python, "-m", "pspm", "relay", "--config", str(scenario), *sets,
              "--listen-master", f"{loop}:{r_master}", "--listen-slave", f"{loop}:{r_slave}",
              "--master", f"{loop}:{p_master}", "--slave", f"{loop}:{p_slave}", "--stats", str(out / "relay.json")]
+    if dash is not None:
+        relay += ["--control", dash.relay_path]
     for t0, t1 in partitions:      # counted from the first datagram: the sides start later
         relay += ["--partition", f"{t0}:{t1}", "--partition-from", "first"]
     for role in ("master", "slave"):
@@ -195,7 +232,8 @@ def teleop(scenario, out, *, overrides=(), seed=None, partitions=(), plot=True, 
         procs["relay"] = subprocess.Popen(relay, env=relay_env, process_group=0)
         procs["slave"] = subprocess.Popen(side("slave", p_slave, r_slave), env=env, process_group=0)
         procs["master"] = subprocess.Popen(side("master", p_master, r_master), env=env, process_group=0)
-        deadline = time.monotonic() + cfg["duration"] + 60.0
+        # with the dashboard the run waits for its Start: no deadline then
+        deadline = time.monotonic() + cfg["duration"] + 60.0 if dash is None else math.inf
         while any(procs[r].poll() is None for r in ("master", "slave")) and not stopped:
             if time.monotonic() > deadline:
                 raise RuntimeError("teleop: the sides did not finish in time")

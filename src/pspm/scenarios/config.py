@@ -20,6 +20,8 @@ from pspm.network.channel import DELAYS, read_trace
 DMIN_MODES = ("range", "samples")
 SAMPLING_MODES = ("held", "continuous")
 MODES = ("teleop", "haptic")
+#: who moves the master's hand: the script (operator.phases) or the pointer on the live dashboard
+OPERATOR_MODES = ("script", "mouse")
 VE_T_KINDS = ("uniform", "trace")
 
 
@@ -80,6 +82,9 @@ SCHEMA = {
     **_side("slave"),
     "operator.K": Spec("axes", 500.0, "operator hand stiffness per axis [N/m]", lo=0),
     "operator.B": Spec("axes", 10.0, "operator hand damping per axis [N s/m]", lo=0),
+    "operator.mode": Spec("choice", "script", "the hand's reference: 'script' (operator.phases) or 'mouse' (the "
+                          "pointer on the live dashboard, pspm teleop/side --dashboard; the networked runtime only)",
+                          choices=OPERATOR_MODES),
     "operator.phases": Spec("phases", [{"until": 1.0e9, "kind": "release"}],
                             "operator script: list of {until [s], kind, target [m], amp [m], freq [Hz], force [N]}"),
     "pspm.enabled": Spec("bool", True, "modulate set-positions (false: plain delayed PD coupling)"),
