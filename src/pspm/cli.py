@@ -41,6 +41,26 @@ def _cmd_bench(a):
     from pspm.bench import bench, bench_sweep
     from pspm.scenarios import ConfigError
 
+    if a.dashboard:
+        from pspm.dashboard import require
+        from pspm.dashboard.bench import dashboard_bench
+
+        if not (math.isfinite(a.seconds) and a.seconds > 0) or a.pairs < 1:
+            raise ConfigError("--seconds: must be a finite number > 0; --pairs: must be >= 1")
+        require()
+        res = dashboard_bench(seconds=a.seconds, pairs=a.pairs)
+        if a.json:
+            print(json.dumps(res))
+            return 0
+        print(f"servo loops of pspm teleop teleop-demo, {a.seconds:g} s runs, {a.pairs} each, alternating; the page "
+              f"open in {res['page']} (medians)")
+        for mode in ("without", "with"):
+            q = res["summary"][mode]
+            print(f"  {mode:<7} dashboard: " + "; ".join(
+                f"{s} servo period p99 {1e3 * q[s]['servo_period_p99']:.3f} ms, deadline misses "
+                f"{q[s]['deadline_misses']:.0f} ({q[s]['misses_range'][0]}-{q[s]['misses_range'][1]})"
+                for s in ("master", "slave")))
+        return 0
     if a.lateness:
         from pspm.bench import lateness_bench
 
@@ -306,8 +326,12 @@ def _parser():
     b.add_argument("--lateness", action="store_true",
                    help="instead: a side's tick lateness (p50, p99, max) and deadline misses without and with "
                    "--realtime")
-    b.add_argument("--seconds", type=float, default=10.0, help="seconds of each --lateness run")
-    b.add_argument("--pairs", type=int, default=2, help="--lateness runs without and with --realtime (alternating)")
+    b.add_argument("--dashboard", action="store_true",
+                   help="instead: the servo loops' period p99 and deadline misses of pspm teleop runs without and "
+                   "with the live dashboard open (in headless Chromium when installed), alternating")
+    b.add_argument("--seconds", type=float, default=10.0, help="seconds of each --lateness or --dashboard run")
+    b.add_argument("--pairs", type=int, default=2, help="--lateness (--dashboard) runs without and with --realtime "
+                   "(the dashboard), alternating")
     b.add_argument("--sweep", action="store_true",
                    help="instead: a sweep of --runs runs of `contact` with random network draws, on Dask")
     b.add_argument("--runs", type=int, default=10000, help="runs of the --sweep bench")

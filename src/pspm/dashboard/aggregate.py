@@ -25,8 +25,8 @@ import numpy as np
 
 from pspm.runtime.ring import Ring
 
-#: bin of the common time grid [s] (a sample every 5 servo ticks at 1 kHz)
-GRID = 0.005
+#: bin of the common time grid [s] (a sample every 10 servo ticks at 1 kHz)
+GRID = 0.010
 #: a bin is emitted this long after its time [s] (snapshots come every 20 ms)
 LAG = 0.08
 #: seconds of samples kept for a page that connects

@@ -112,6 +112,8 @@ class Dashboard:
                               + ("; choose another (--port 0: any free port)" if exc.errno == 98 else "")) from None
             self.listener = lst
             self.port = lst.getsockname()[1]
+            if host in ("0.0.0.0", "::"):       # every address: name this machine
+                host = socket.gethostname()
             shown = f"[{host}]" if ":" in host else host
             self.url = f"http://{shown}:{self.port}/" + (f"?token={self.token}" if self.token else "")
             self.relay_path = os.path.join(self.dir, RELAY_SOCK) if relay else None

@@ -34,9 +34,9 @@ from pspm.runtime.mouse import pointer_axes
 
 #: servo ticks between two snapshots (1 kHz: 50 per second)
 PUBLISH_EVERY = 20
-#: servo ticks between two plotted samples (1 kHz: 200 per second), and between two reads of
+#: servo ticks between two plotted samples (1 kHz: 100 per second), and between two reads of
 #: the command socket
-SAMPLE_EVERY = 5
+SAMPLE_EVERY = 10
 #: most commands read per read (a flood of commands cannot hold the servo loop)
 COMMANDS_PER_TICK = 4
 #: largest command datagram [bytes]

@@ -191,6 +191,11 @@ class Side:
         if self.has_enc:
             for c in ("xr", "vr"):
                 cols += axis_names(f"{c}{side}", n)
+        # a simulated operator (the master's script or the dashboard's pointer): the hand's
+        # reference [m] and whether it grasps, at the tick's start
+        self.has_hand = bool(getattr(self.dev, "operator", False))
+        if self.has_hand:
+            cols += axis_names(f"xh{side}", n) + [f"grasp{side}"]
         cols.append(f"enabled{side}")     # pspm.enabled at this tick (the dashboard switches it live)
         self.servo = _Table(cols, cap=int(cfg["duration"] / self.Ts) + 16)
         ecols = ["side", "k", "t", *EVENT_SCALARS]
@@ -532,6 +537,10 @@ class Side:
                 c += 1
             if self.has_enc:
                 r[c:c + 2 * n] = np.concatenate([x, v])
+                c += 2 * n
+            if self.has_hand:
+                r[c:c + n] = dev.xh
+                r[c + n] = 1.0 if dev.grasp else 0.0
             r[-1] = 1.0 if self.enabled else 0.0
             if self.link is not None:
                 self.link.tick(self, r, it)

@@ -195,10 +195,10 @@
       if (fill) { cx.fillStyle = color; cx.fill(); }
     };
     const yy = (v, row) => two ? (v === undefined || v === null ? pad.height / 2 : Y(v)) : row;
+    if (L.grasp > 0.5) { cx.globalAlpha = 0.35; dot(L.xh, yy(L.xh_1, pad.height * 0.38), "#2e7d32", true, 12); cx.globalAlpha = 1; }
+    dot(L.xh, yy(L.xh_1, pad.height * 0.38), "#2e7d32", false, 12);
     dot(L.x2, yy(L.x2_1, pad.height * 0.68), "#c62828", true, 7);
     dot(L.x1, yy(L.x1_1, pad.height * 0.38), "#1565c0", true, 7);
-    dot(L.xh, yy(L.xh_1, pad.height * 0.38), "#2e7d32", L.grasp > 0.5, 11);
-    if (L.grasp > 0.5) { cx.globalAlpha = 0.35; dot(L.xh, yy(L.xh_1, pad.height * 0.38), "#2e7d32", true, 11); cx.globalAlpha = 1; }
   }
   function sendHand(e, force) {
     const h = st.hello;
