@@ -48,12 +48,12 @@ def _cmd_bench(a):
         if not (math.isfinite(a.seconds) and a.seconds > 0) or a.pairs < 1:
             raise ConfigError("--seconds: must be a finite number > 0; --pairs: must be >= 1")
         require()
-        res = dashboard_bench(seconds=a.seconds, pairs=a.pairs)
+        res = dashboard_bench(seconds=a.seconds, pairs=a.pairs, realtime=a.realtime)
         if a.json:
             print(json.dumps(res))
             return 0
-        print(f"servo loops of pspm teleop teleop-demo, {a.seconds:g} s runs, {a.pairs} each, alternating; the page "
-              f"open in {res['page']} (medians)")
+        print(f"servo loops of pspm teleop teleop-demo{' --realtime' if a.realtime else ''}, {a.seconds:g} s runs, "
+              f"{a.pairs} each, alternating; the page open in {res['page']} (medians)")
         for mode in ("without", "with"):
             q = res["summary"][mode]
             print(f"  {mode:<7} dashboard: " + "; ".join(
@@ -329,6 +329,7 @@ def _parser():
     b.add_argument("--dashboard", action="store_true",
                    help="instead: the servo loops' period p99 and deadline misses of pspm teleop runs without and "
                    "with the live dashboard open (in headless Chromium when installed), alternating")
+    b.add_argument("--realtime", action="store_true", help="with --dashboard: the sides with --realtime")
     b.add_argument("--seconds", type=float, default=10.0, help="seconds of each --lateness or --dashboard run")
     b.add_argument("--pairs", type=int, default=2, help="--lateness (--dashboard) runs without and with --realtime "
                    "(the dashboard), alternating")

@@ -35,6 +35,8 @@ WINDOW = 10.0
 LOST_AFTER = 0.3
 #: packets tracked in flight per direction (a bound: a flood of snapshots cannot grow it)
 TRACK_MAX = 20000
+#: servo periods kept per side for the percentiles (the latest 10 s at 1 kHz)
+PERIODS_KEPT = 10000
 #: one-way delay histogram: bins of 10 ms up to 2 s (and one for later)
 DELAY_BIN, DELAY_BINS = 0.010, 200
 SIDES = {"master": 1, "slave": 2}
@@ -112,7 +114,7 @@ class Aggregator:
         self.bins = OrderedDict()    # bin index -> {series: value}
         self.emitted = -1            # the last bin index emitted
         self.history = deque()       # emitted rows (t, {series: value}) of the last WINDOW
-        self.periods = {r: Ring() for r in self.roles}
+        self.periods = {r: Ring(PERIODS_KEPT) for r in self.roles}
         self.delays = {r: np.zeros(DELAY_BINS + 1, dtype=np.int64) for r in self.roles}
         self.flight = {r: _Flight() for r in self.roles}     # packets sent by role
         self.margin_min = None

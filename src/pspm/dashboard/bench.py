@@ -84,11 +84,12 @@ def browser_available():
     return os.access(CHROMIUM, os.X_OK)
 
 
-def teleop_run(seconds, *, dashboard, browser, scratch):
-    """One ``pspm teleop teleop-demo`` run of ``seconds``; returns {side: {p99, misses}, ...}."""
+def teleop_run(seconds, *, dashboard, browser, scratch, realtime=False):
+    """One ``pspm teleop teleop-demo`` run of ``seconds`` (``realtime``: the sides with
+    ``--realtime``); returns {side: {servo_period_p50, servo_period_p99, deadline_misses}, "frames"}."""
     out = Path(tempfile.mkdtemp(prefix="run-", dir=scratch))
     cmd = [sys.executable, "-m", "pspm", "teleop", "teleop-demo", "--out", str(out), "--no-plot",
-           "--set", f"duration={seconds}"]
+           "--set", f"duration={seconds}", *(["--realtime"] if realtime else [])]
     if dashboard:
         cmd += ["--dashboard", "--port", "0"]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -125,8 +126,9 @@ def teleop_run(seconds, *, dashboard, browser, scratch):
     return res
 
 
-def dashboard_bench(seconds=10.0, pairs=3, browser=None, echo=None):
-    """Alternating runs without and with the dashboard open, ``pairs`` of each.
+def dashboard_bench(seconds=10.0, pairs=3, browser=None, echo=None, realtime=False):
+    """Alternating runs without and with the dashboard open, ``pairs`` of each (``realtime``:
+    the sides with ``--realtime``).
 
     Returns
     -------
@@ -141,7 +143,7 @@ def dashboard_bench(seconds=10.0, pairs=3, browser=None, echo=None):
     try:
         for i in range(max(1, pairs)):
             for mode in ("without", "with"):
-                r = teleop_run(seconds, dashboard=mode == "with", browser=browser, scratch=scratch)
+                r = teleop_run(seconds, dashboard=mode == "with", browser=browser, scratch=scratch, realtime=realtime)
                 runs[mode].append(r)
                 echo(f"  run {i + 1} {mode:<7} " + ", ".join(
                     f"{s}: p99 {1e3 * r[s]['servo_period_p99']:.3f} ms, misses {r[s]['deadline_misses']}"
@@ -153,4 +155,5 @@ def dashboard_bench(seconds=10.0, pairs=3, browser=None, echo=None):
                           "misses_range": [min(r[s]["deadline_misses"] for r in rs),
                                            max(r[s]["deadline_misses"] for r in rs)]}
                       for s in ("master", "slave")} for mode, rs in runs.items()}
-    return {"seconds": seconds, "page": "chromium" if browser else "websocket", **runs, "summary": summary}
+    return {"seconds": seconds, "page": "chromium" if browser else "websocket", "realtime": realtime, **runs,
+            "summary": summary}

@@ -28,6 +28,7 @@ import hmac
 import json
 import math
 import os
+import signal
 import socket
 import sys
 import time
@@ -42,7 +43,7 @@ from pspm.sim.run import axes
 #: frames per second sent to each page
 FRAME_HZ = 30
 #: panels (percentiles, histograms) recomputed every this many frames
-PANEL_EVERY = 5
+PANEL_EVERY = 10
 #: largest WebSocket message taken [bytes]
 MESSAGE_MAX = 4096
 #: commands per second a page may send (burst ``BURST``)
@@ -324,15 +325,25 @@ def build_app(hub, *, token=None, port=None, loopback=True, static_dir=None):
             hub.clients.discard(client)
             task.cancel()
 
+    async def orphan_watch():
+        # the command that started this process ends it; if that command died (SIGKILL), go too
+        ppid = os.getppid()
+        while True:
+            await asyncio.sleep(1.0)
+            if os.getppid() != ppid:
+                os.kill(os.getpid(), signal.SIGTERM)
+                return
+
     @contextlib.asynccontextmanager
     async def lifespan(app):
         loop = asyncio.get_running_loop()
         loop.add_reader(hub.sock.fileno(), hub.on_readable)
-        task = asyncio.create_task(hub.broadcaster())
+        tasks = [asyncio.create_task(hub.broadcaster()), asyncio.create_task(orphan_watch())]
         try:
             yield
         finally:
-            task.cancel()
+            for t in tasks:
+                t.cancel()
             loop.remove_reader(hub.sock.fileno())
 
     return Starlette(routes=[Route("/", index), Route("/static/{name}", static_file),

@@ -220,6 +220,9 @@ class Relay:
         Monotonic clock [s] (injected for tests); default ``time.monotonic``.
     queue_max, queue_bytes : int
         Bounds of the queue of copies in flight (``QUEUE_MAX``, ``QUEUE_BYTES``).
+    control : str, optional
+        Path of a Unix datagram socket to bind for live changes of the channel model (see the
+        module docstring; removed by ``close``).
     """
 
     def __init__(self, *, cfg, listen_master, listen_slave, master_addr, slave_addr, seed=None,

@@ -661,6 +661,9 @@ def side_main(args):
         s = stack.enter_context(Side(cfg, side, bind=bind, peer=peer, key=key, device=args.device,
                                      insecure=insecure, realtime=rt, link=link))
         code = _side_run(s, args, out)
+        if dash is not None:
+            dash.notify({"message": f"run over: the run directory is {out}; the command has exited"})
+            time.sleep(0.3)                # the page gets it before the server ends
     return code
 
 
