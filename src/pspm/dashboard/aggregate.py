@@ -197,8 +197,9 @@ class Aggregator:
             m -= inflight
         return inflight, m
 
-    def frame(self):
-        """What changed since the last frame: {"t": [...], "series": {name: [...]}, "panels": {...}}."""
+    def frame(self, panels=True):
+        """What changed since the last frame: {"t": [...], "series": {name: [...]}, "panels": {...}}
+        (``panels`` False: None there, the percentiles and histograms not computed)."""
         inflight, margin = self._energy()
         if margin is not None:
             self.margin = margin
@@ -221,7 +222,8 @@ class Aggregator:
             self.history.append((t, b))
         while self.history and t_out and self.history[0][0] < t_out[-1] - WINDOW:
             self.history.popleft()
-        return {"type": "frame", "t": t_out, "series": self._columns(rows), "panels": self.panels()}
+        return {"type": "frame", "t": t_out, "series": self._columns(rows),
+                "panels": self.panels() if panels else None}
 
     def _columns(self, rows):
         names = sorted({c for b in rows for c in b})

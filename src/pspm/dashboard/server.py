@@ -134,7 +134,6 @@ class Hub:
         self.last_error = None
         self.finished = None
         self.n_frames = 0
-        self._panels = None
         self.mouse = cfg["operator"]["mode"] == "mouse"
         lo, hi = workspace(cfg)
         n = cfg["dof"]
@@ -193,11 +192,7 @@ class Hub:
                 "dropped_frames": sum(c.dropped for c in self.clients)}
 
     def frame(self):
-        f = self.agg.frame()
-        if self.n_frames % PANEL_EVERY == 0 or self._panels is None:
-            self._panels = f["panels"]
-        else:
-            f["panels"] = None
+        f = self.agg.frame(panels=self.n_frames % PANEL_EVERY == 0)
         f["server"] = self.stats()
         self.n_frames += 1
         return f
