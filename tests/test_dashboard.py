@@ -393,7 +393,9 @@ def _get(url, headers=None):
         return e.code, e.read().decode()
 
 
-async def _ws(url, origin=None, start=False, frames=0):
+async def _ws(url, origin=None, start=False, until=None):
+    """The hello and the frames with samples, read until ``until(frames)`` holds or the run ends
+    (the server closes when its side has exited: on a loaded machine the frames come slower)."""
     import websockets
 
     kw = {"origin": origin} if origin else {}
@@ -402,10 +404,15 @@ async def _ws(url, origin=None, start=False, frames=0):
         got = []
         if start:
             await ws.send(json.dumps({"cmd": "start"}))
-        while len(got) < frames:
-            m = json.loads(await asyncio.wait_for(ws.recv(), HANG))
-            if m.get("type") == "frame" and m["t"]:
-                got.append(m)
+        try:
+            while until is not None and not until(got):
+                m = json.loads(await asyncio.wait_for(ws.recv(), HANG))
+                if m.get("type") == "frame" and m["t"]:
+                    got.append(m)
+                elif m.get("type") == "finished":
+                    break
+        except websockets.ConnectionClosed:
+            pass
         return hello, got
 
 
@@ -449,10 +456,11 @@ def test_token_needed_anywhere_but_loopback_and_the_scripted_reference_streams(t
         assert _ws_status(ws) == 403
         assert _ws_status(ws + f"?token={token}", origin="http://evil.example") == 403
         # with the token: the hello, then frames; the scripted operator's reference streams
-        hello, frames = asyncio.run(_ws(ws + f"?token={token}", start=True, frames=100))
+        xh = lambda frames: [v for f in frames for v in f["series"].get("xh", []) if v is not None]
+        moved = lambda frames: len(xh(frames)) > 100 and max(xh(frames)) - min(xh(frames)) > 0.01
+        hello, frames = asyncio.run(_ws(ws + f"?token={token}", start=True, until=moved))
         assert hello["mouse"] is False and hello["roles"] == ["master"]
-        xh = [v for f in frames for v in f["series"].get("xh", []) if v is not None]
-        assert len(xh) > 100 and max(xh) - min(xh) > 0.01      # the script moves the hand from 1 s on
+        assert moved(frames), xh(frames)[::20]           # the script moves the hand from 1 s on
     except BaseException:
         p.kill()
         p.wait()

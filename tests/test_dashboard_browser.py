@@ -6,8 +6,9 @@ page loads and connects, Start starts the sides, the plots receive data and thei
 change, a mouse drag on the operator's pad moves the master's hand reference and the slave
 follows (read from the run directory afterwards), switching PSPM off and on shows in both
 sides' servo logs (``enabled1``, ``enabled2``), garbage sent over the page's WebSocket is
-refused and counted while the servo goes on, and a screenshot is saved (``PSPM_UPDATE_DOCS=1``
-also copies it to docs/dashboard.png for the README).  Skips without playwright or Chromium
+refused and counted while the servo goes on, a lost connection reconnects, Stop ends the run
+and its directory is written, and a screenshot is saved (``PSPM_UPDATE_DOCS=1`` also copies it
+to docs/dashboard.png for the README).  Skips without playwright or Chromium
 (fails instead with CI=true).  No wall-clock time is asserted: waits only guard against hangs.
 """
 import json
@@ -95,8 +96,9 @@ def wait_js(page, expr, what):
 
 def test_dashboard_in_chromium(chromium, tmp_path):
     out = tmp_path / "run"
-    # 14 s: the drag, a hold, PSPM off and on again; the pointer's 2 N-class pull moves light robots quickly
-    p, url = start_teleop(out, "duration=14", "operator.mode=mouse")
+    # two drags and holds, garbage, a reconnection, PSPM off and on again, then Stop: the run's
+    # 120 s are only a bound (a loaded machine makes the steps slow, never the run too short)
+    p, url = start_teleop(out, "duration=120", "operator.mode=mouse")
     try:
         page = chromium.new_page(viewport={"width": 1300, "height": 1000})
         errors = []
@@ -146,6 +148,11 @@ def test_dashboard_in_chromium(chromium, tmp_path):
         assert refused["bad_value"] >= 1 and refused["relay"] >= 1
         t1 = page.evaluate("window.__pspm.tLast")
         wait_js(page, f"window.__pspm.tLast > {t1} + 0.5", "samples after the garbage")
+        # a lost connection reconnects, and the stream goes on
+        page.evaluate("window.__pspm.ws.close()")
+        wait_js(page, "window.__pspm.connects >= 2 && window.__pspm.connected", "the page to reconnect")
+        t2 = page.evaluate("window.__pspm.tLast")
+        wait_js(page, f"window.__pspm.tLast > {t2} + 0.3", "samples after reconnecting")
         # PSPM off on both sides, then on again
         page.uncheck("#pspm")
         wait_js(page, "window.__pspm.panels && ['master', 'slave'].every(r => "
@@ -154,6 +161,12 @@ def test_dashboard_in_chromium(chromium, tmp_path):
         page.check("#pspm")
         wait_js(page, "window.__pspm.panels && ['master', 'slave'].every(r => "
                       "window.__pspm.panels.sides[r].enabled === true)", "PSPM on again")
+        t3 = page.evaluate("window.__pspm.tLast")
+        wait_js(page, f"window.__pspm.tLast > {t3} + 0.5", "samples with PSPM on again")
+        # Stop ends both sides; the run directory is written as usual
+        page.click("#stop")
+        wait_js(page, "window.__pspm.finished || (window.__pspm.panels && ['master', 'slave'].every(r => "
+                      "window.__pspm.panels.sides[r].state === 'done'))", "both sides stopped")
         assert not errors, errors
         page.close()
     except BaseException:
@@ -188,5 +201,6 @@ def test_dashboard_in_chromium(chromium, tmp_path):
         assert e[0] == 1 and e[-1] == 1 and (e == 0).any()
     summ = json.loads((out / "master" / "summary.json").read_text())["metrics"]
     assert summ["dashboard"]["applied"]["pspm"] == 2 and summ["dashboard"]["applied"]["hand"] > 10
-    assert summ["ticks"] == len(m["t"])
+    assert summ["ticks"] == len(m["t"]) and m["t"][-1] - m["t"][0] < 100.0       # ended by Stop
+    assert "stopped from the dashboard" in (out / "master" / "summary.json").read_text()
     assert (tmp_path / "dashboard.png").stat().st_size > 10000

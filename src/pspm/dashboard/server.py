@@ -48,6 +48,8 @@ PANEL_EVERY = 10
 MESSAGE_MAX = 4096
 #: commands per second a page may send (burst ``BURST``)
 RATE, BURST = 240.0, 60
+#: the server's niceness (the servo loops keep the default 0)
+NICE = 10
 #: frames queued per page before the oldest is dropped
 QUEUE = 4
 #: the page's files and their types
@@ -357,6 +359,11 @@ def main(argv=None):
     p.add_argument("--port", type=int, required=True)
     p.add_argument("--loopback", action="store_true")
     a = p.parse_args(argv)
+    try:
+        # below the servo loops: where the CPU is short, the page's frames wait, not the loops
+        os.nice(NICE)
+    except OSError:
+        pass
     import uvicorn
 
     from pspm.scenarios import resolve

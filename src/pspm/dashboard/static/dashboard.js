@@ -257,7 +257,8 @@
     const c = $("conn");
     const ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws" + QS);
     st.ws = ws;
-    ws.onopen = () => { st.connected = true; st.retry = 1000; c.textContent = "connected"; c.className = "pill on"; };
+    ws.onopen = () => { st.connected = true; st.connects = (st.connects || 0) + 1; st.retry = 1000;
+                        c.textContent = "connected"; c.className = "pill on"; };
     ws.onmessage = (ev) => { try { message(JSON.parse(ev.data)); } catch (err) { st.errors.push(String(err)); } };
     ws.onclose = () => {
       st.connected = false;
