@@ -25,6 +25,7 @@ import argparse
 import asyncio
 import contextlib
 import hmac
+import importlib.util
 import json
 import math
 import os
@@ -377,7 +378,10 @@ def main(argv=None):
     token = os.environ.get("PSPM_DASHBOARD_TOKEN") or None
     app = build_app(hub, token=token, port=a.port, loopback=a.loopback)
     sock = socket.socket(fileno=a.fd)
-    config = uvicorn.Config(app, log_level="warning", ws="websockets", ws_max_size=MESSAGE_MAX,
+    # the sans-I/O websockets protocol where this uvicorn has it (the older one warns that it is deprecated)
+    sansio = importlib.util.find_spec("uvicorn.protocols.websockets.websockets_sansio_impl") is not None
+    config = uvicorn.Config(app, log_level="warning", ws="websockets-sansio" if sansio else "websockets",
+                            ws_max_size=MESSAGE_MAX,
                             timeout_graceful_shutdown=1, lifespan="on")
     uvicorn.Server(config).run(sockets=[sock])
     return 0
