@@ -46,6 +46,20 @@ BAD = [
     ("arm-2link", ["master.mass=1.0"], "master.mass"),    # not used by an arm
     ("contact", [("operator.phases", [{"until": 1.0, "kind": "fly"}])], "operator.phases[0].kind"),
     ("contact", [("operator.phases", [{"until": 1.0, "kind": "move"}])], "operator.phases[0]"),
+    # the human-like operator: minimum-jerk reaches need a target, a tremor is sub-millimetre
+    ("contact", [("operator.phases", [{"until": 1.0, "kind": "minjerk"}])], "operator.phases[0]"),
+    ("contact", [("operator.phases", [{"until": 1.0, "kind": "hold"}, {"until": 2.0, "kind": "minjerk",
+                                                                      "target": 0.0, "amp": 2e-3}])],
+     "operator.phases[1].amp"),
+    ("contact", [("operator.phases", [{"until": 1.0, "kind": "hold", "amp": 1e-4, "freq": 80.0}])],
+     "operator.phases[0].freq"),
+    ("contact", ["operator.tremor.amp=2e-3"], "operator.tremor.amp"),
+    ("contact", ["operator.tremor.amp=-1e-4"], "operator.tremor.amp"),
+    ("contact", ["operator.tremor.freq_min=0"], "operator.tremor.freq_min"),
+    ("contact", ["operator.tremor.freq_max=100"], "operator.tremor.freq_max"),
+    ("contact", ["operator.tremor.freq_max=6.0"], "operator.tremor.freq_max"),      # < freq_min (8 Hz)
+    ("contact", ['operator.tremor.amp="big"'], "operator.tremor.amp"),
+    ("contact", ["operator.tremor.band=[8, 12]"], "operator.tremor.band"),
 ]
 CLI_BAD = [b for b in BAD if all(isinstance(s, str) for s in b[1])]
 

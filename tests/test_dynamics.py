@@ -210,10 +210,12 @@ def test_substep_friction_dissipates():
 
 
 @pytest.mark.parametrize("kind,t0,t1,t", [(1, 0.0, 2.0, 0.5), (1, 0.0, 2.0, 1.9995), (1, 0.3, 2.0, 0.2998),
-                                          (3, 0.0, 9.0, 1.234), (0, 0.0, 1.0, 0.5)])
+                                          (3, 0.0, 9.0, 1.234), (0, 0.0, 1.0, 0.5), (0, 0.0, 1.0, 0.9995),
+                                          (5, 0.0, 0.5, 0.2), (5, 0.0, 0.5, 0.4995), (5, 0.3, 2.0, 0.2998)])
 def test_hand_over_tick_is_the_script_at_each_substep(kind, t0, t1, t):
     """The fast recurrences of hand_over_tick give the script's own reference at every substep's
-    midpoint (a move that starts or ends inside the tick included)."""
+    midpoint (a move that starts or ends inside the tick included; hold (0) and minjerk (5) with the
+    tremor amp, freq, also where its envelope starts or ends inside the tick)."""
     from pspm.dynamics import hand_over_tick, hand_reference
     n, nsub, dt = 2, 10, 1e-4
     start, target, amp = np.array([0.01, -0.02]), np.array([0.05, 0.03]), np.array([0.02, 0.01])

@@ -72,26 +72,26 @@ def test_contact_force_reflection(contact):
     expected = -cfg["master"]["K"] / cfg["slave"]["K"]
     m = compute_metrics(res)
     assert m["force_ratio"] is not None
-    # in steady contact the forces balance the springs exactly: measured error ~4e-6
+    # in steady contact the forces balance the springs: measured error ~1e-4 (the hand's tremor)
     assert abs(m["force_ratio"] / expected - 1.0) < 1e-3
-    # by hand: the hold phase [24, 80] s, after the transients, slave on the wall
-    hold = (res.t >= 30.0) & (res.t <= 78.0)
+    # by hand: the press [13.26, 33] s, after the transients, slave on the wall
+    hold = (res.t >= 16.0) & (res.t <= 32.0)
     f1, f2 = res.servo["f"][0][hold, 0], res.servo["f"][1][hold, 0]
     x2 = res.servo["x"][1][hold, 0]
     assert np.all(x2 > cfg["slave"]["wall"]["position"])         # in contact throughout
     assert np.mean(f2) < -0.5                                       # the wall pushes back [N]
-    assert abs(np.mean(f1) / np.mean(f2) / expected - 1.0) < 1e-3       # measured ~1e-14
+    assert abs(np.mean(f1) / np.mean(f2) / expected - 1.0) < 1e-3       # measured ~1e-4
 
 
 def test_contact_coordination_after_release(contact):
     res = contact
     t0 = _release_time(res.config)
-    assert t0 < res.t[-1] - 10.0
+    assert t0 <= res.t[-1] - 10.0              # released 40-50 s (Fig. 2)
     end = res.t >= res.t[-1] - 2.0
     d = np.abs(res.servo["x"][0][:, 0] - res.servo["x"][1][:, 0])
-    assert d[end].max() < 1e-6                 # [m]; measured ~2e-14: both sides settle on one point
+    assert d[end].max() < 1e-6                 # [m]; measured ~3e-8: both sides settle on one point
     # the master was far from the slave at some time in contact, so this is not trivial
-    assert d[(res.t > 30) & (res.t < 78)].max() > 0.01
+    assert d[(res.t > 16) & (res.t < 32)].max() > 0.01
 
 
 def _read(d, name):

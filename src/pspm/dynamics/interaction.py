@@ -6,6 +6,12 @@ of phases, each with an end time, a kind (``PHASE_KINDS``) and per-axis target/a
 During ``release`` the operator lets go (f = 0).  A phase starts where the previous one ended
 (after a release: where the device is when grasped again).
 
+A human-like hand: ``minjerk`` phases are minimum-jerk reaches (Flash & Hogan 1985), and ``hold``
+and ``minjerk`` phases may carry a physiological tremor, a sinusoid of sub-millimetre amplitude
+``amp`` at ``freq`` (8-12 Hz) under a Hann-like envelope that starts and ends the phase with zero
+displacement, velocity and acceleration (so phases join smoothly).  Its frequency is drawn from
+the run's seed by the config (``tremor_frequencies``), never from hidden state.
+
 The wall is a stiff unilateral spring-damper on one coordinate: penetration p = s (x_a - x_w)
 for side s = +1 (wall blocks x_a > x_w) or -1; force f_a = -s max(0, K_w p + B_w s xd_a) while
 p > 0, never pulling.
@@ -15,14 +21,59 @@ from numba import njit
 
 #: hold: stay at the phase's start point; move: smooth (cosine) transfer from the start point to
 #: ``target`` over the phase; release: f = 0; shake: start point + amp sin(2 pi freq (t - t0));
-#: push: an open-loop force ``force`` [N] (an impulsive push when the phase is short).
-PHASE_KINDS = {"hold": 0, "move": 1, "release": 2, "shake": 3, "push": 4}
-RELEASE, PUSH = PHASE_KINDS["release"], PHASE_KINDS["push"]
+#: push: an open-loop force ``force`` [N] (an impulsive push when the phase is short); minjerk:
+#: minimum-jerk transfer to ``target`` over the phase, peak speed 1.875 |target - start| / T.
+#: hold and minjerk add the tremor amp e(t) sin(2 pi freq (t - t0)) when freq > 0.
+PHASE_KINDS = {"hold": 0, "move": 1, "release": 2, "shake": 3, "push": 4, "minjerk": 5}
+HOLD, RELEASE, PUSH, MINJERK = (PHASE_KINDS[k] for k in ("hold", "release", "push", "minjerk"))
+#: the tremor's envelope rises over this time at a phase's start and falls over it at its end
+#: (at most half the phase each) [s]
+TREMOR_RAMP = 0.2
+#: minimum-jerk peak speed over distance / duration: max_s 30 s^2 (1 - s)^2 at s = 1/2
+MINJERK_PEAK = 1.875
+
+
+def tremor_frequencies(rng, count, band):
+    """Frequencies of ``count`` tremor phases [Hz], drawn uniformly in ``band`` = (lo, hi) [Hz].
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        The explicit source of randomness (the config passes one seeded from the run's seed).
+    count : int
+        How many phases.
+    band : tuple of float
+        (lo, hi) [Hz], physiological tremor 8-12 Hz.
+
+    Returns
+    -------
+    ndarray, shape (count,)
+    """
+    lo, hi = band
+    return rng.uniform(lo, hi, count)
+
+
+@njit(cache=True, inline="always")
+def _envelope(tau, T):
+    """The tremor's envelope e and de/dtau [1/s] at tau [s] into a phase of length T [s]:
+    sin^2 rises over r = min(TREMOR_RAMP, T / 2), 1 between, sin^2 falls over the last r; e and
+    de/dtau vanish at both ends."""
+    if T <= 0.0 or tau <= 0.0 or tau >= T:
+        return 0.0, 0.0
+    r = min(TREMOR_RAMP, 0.5 * T)
+    if tau < r:
+        return np.sin(0.5 * np.pi * tau / r) ** 2, 0.5 * np.pi / r * np.sin(np.pi * tau / r)
+    if tau > T - r:
+        u = T - tau
+        return np.sin(0.5 * np.pi * u / r) ** 2, -0.5 * np.pi / r * np.sin(np.pi * u / r)
+    return 1.0, 0.0
 
 
 @njit(cache=True)
 def hand_reference(kind, t0, t1, start, target, amp, freq, t, xh, vh):
-    """Hand position xh and velocity vh (filled, shape (n,)) at time t inside a phase [t0, t1]."""
+    """Hand position xh [m] and velocity vh [m/s] (filled, shape (n,)) at time t [s] inside a
+    phase [t0, t1] [s] of ``kind`` (``PHASE_KINDS``) from ``start`` (n,) [m] to ``target`` (n,)
+    [m]; ``amp`` (n,) [m] and ``freq`` [Hz]: the shake's, or the tremor's (hold, minjerk)."""
     n = start.shape[0]
     if kind == 1:
         T = t1 - t0
@@ -37,10 +88,26 @@ def hand_reference(kind, t0, t1, start, target, amp, freq, t, xh, vh):
         for i in range(n):
             xh[i] = start[i] + amp[i] * np.sin(om * (t - t0))
             vh[i] = amp[i] * om * np.cos(om * (t - t0))
+    elif kind == 5:                        # minimum jerk: w = s^3 (10 - 15 s + 6 s^2)
+        T = t1 - t0
+        s = min(max((t - t0) / T, 0.0), 1.0)
+        w = s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+        dw = 30.0 * s * s * (1.0 - s) * (1.0 - s) / T
+        for i in range(n):
+            xh[i] = start[i] + w * (target[i] - start[i])
+            vh[i] = dw * (target[i] - start[i])
     else:
         for i in range(n):
             xh[i] = start[i]
             vh[i] = 0.0
+    if (kind == 0 or kind == 5) and freq > 0.0:    # the tremor
+        e, de = _envelope(t - t0, t1 - t0)
+        if e > 0.0 or de != 0.0:
+            th = 2.0 * np.pi * freq * (t - t0)
+            sn, c = np.sin(th), np.cos(th)
+            for i in range(n):
+                xh[i] += amp[i] * e * sn
+                vh[i] += amp[i] * (de * sn + e * 2.0 * np.pi * freq * c)
 
 
 @njit(cache=True)
@@ -51,6 +118,8 @@ def hand_over_tick(kind, t0, t1, start, target, amp, freq, t, dt, xh_sub, vh_sub
     nsub, n = xh_sub.shape
     if kind == 1 and not (t0 < t + 0.5 * dt and t + (nsub - 0.5) * dt < t1):
         kind = -1                          # a move that starts or ends within the tick: in full
+    if kind == 0 and freq > 0.0:
+        kind = -2                          # a hold with a tremor: in full
     if kind == 0 or kind == 2 or kind == 4 or (kind == 1 and t1 <= t0):
         for k in range(nsub):              # a still hand (hold; release and push: unused)
             for i in range(n):
@@ -78,9 +147,10 @@ def hand_over_tick(kind, t0, t1, start, target, amp, freq, t, dt, xh_sub, vh_sub
                 vh_sub[k, i] = amp[i] * om * c
             c, sn = c * cd - sn * sd, sn * cd + c * sd
         return
+    # minjerk (a polynomial and the tremor), and the cases above marked to be done in full
+    kind = 1 if kind == -1 else HOLD if kind == -2 else kind
     for k in range(nsub):
-        hand_reference(kind if kind >= 0 else 1, t0, t1, start, target, amp, freq, t + (k + 0.5) * dt,
-                       xh_sub[k], vh_sub[k])
+        hand_reference(kind, t0, t1, start, target, amp, freq, t + (k + 0.5) * dt, xh_sub[k], vh_sub[k])
 
 
 @njit(cache=True, inline="always")

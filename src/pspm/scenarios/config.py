@@ -13,7 +13,9 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from pspm.dynamics.interaction import PHASE_KINDS
+import numpy as np
+
+from pspm.dynamics.interaction import PHASE_KINDS, tremor_frequencies
 from pspm.dynamics.robots import MODELS
 from pspm.network.channel import DELAYS, read_trace
 
@@ -21,6 +23,15 @@ DMIN_MODES = ("range", "samples")
 SAMPLING_MODES = ("held", "continuous")
 MODES = ("teleop", "haptic")
 VE_T_KINDS = ("uniform", "trace")
+
+
+#: a physiological tremor is sub-millimetre [m]; its frequency well below the servo rate [Hz]
+TREMOR_AMP_MAX = 1.0e-3
+TREMOR_FREQ_MAX = 50.0
+#: the tremor's random stream: numpy.random.default_rng([seed, TREMOR_STREAM]) (the network's is
+#: default_rng(seed), the VE's default_rng([seed, 7]))
+TREMOR_STREAM = 11
+TREMOR_KINDS = ("hold", "minjerk")
 
 
 class ConfigError(ValueError):
@@ -81,7 +92,13 @@ SCHEMA = {
     "operator.K": Spec("axes", 500.0, "operator hand stiffness per axis [N/m]", lo=0),
     "operator.B": Spec("axes", 10.0, "operator hand damping per axis [N s/m]", lo=0),
     "operator.phases": Spec("phases", [{"until": 1.0e9, "kind": "release"}],
-                            "operator script: list of {until [s], kind, target [m], amp [m], freq [Hz], force [N]}"),
+                            "operator script: list of {until [s], kind, target [m], amp [m], freq [Hz], force [N]} "
+                            "(hold, minjerk: amp and freq are the tremor's)"),
+    "operator.tremor.amp": Spec("float", 0.0, "physiological tremor of the hold and minjerk phases that give no "
+                                "amp: its amplitude [m] (0: none; sub-millimetre)", lo=0, hi=TREMOR_AMP_MAX),
+    "operator.tremor.freq_min": Spec("float", 8.0, "lowest tremor frequency [Hz] (a phase without freq draws "
+                                     "its own from the seed in [freq_min, freq_max])", gt=0, hi=TREMOR_FREQ_MAX),
+    "operator.tremor.freq_max": Spec("float", 12.0, "highest tremor frequency [Hz]", gt=0, hi=TREMOR_FREQ_MAX),
     "pspm.enabled": Spec("bool", True, "modulate set-positions (false: plain delayed PD coupling)"),
     "pspm.iir": Spec("bool", False, "IIR-interpolate accepted set-positions, an event every period"),
     "pspm.iir_cutoff": Spec("float", 2.0, "IIR cutoff frequency [Hz]", gt=0),
@@ -245,8 +262,8 @@ def _check_phases(key, v, dof):
         until = _check(f"{where}.until", Spec("float", 0, "", gt=last), p["until"], dof)
         kind = _check(f"{where}.kind", Spec("choice", "", "", choices=tuple(PHASE_KINDS)), p["kind"], dof)
         q = {"until": until, "kind": kind}
-        if kind == "move" and "target" not in p:
-            raise ConfigError(f"{where}: a 'move' phase needs 'target' [m]")
+        if kind in ("move", "minjerk") and "target" not in p:
+            raise ConfigError(f"{where}: a '{kind}' phase needs 'target' [m]")
         if kind == "shake" and ("amp" not in p or "freq" not in p):
             raise ConfigError(f"{where}: a 'shake' phase needs 'amp' [m] and 'freq' [Hz]")
         if "target" in p:
@@ -259,6 +276,13 @@ def _check_phases(key, v, dof):
             q["force"] = _check(f"{where}.force", Spec("axes", 0, ""), p["force"], dof)
         if "freq" in p:
             q["freq"] = _check(f"{where}.freq", Spec("float", 0, "", lo=0), p["freq"], dof)
+        if kind in TREMOR_KINDS:        # amp and freq are a tremor's
+            if any(abs(a) > TREMOR_AMP_MAX for a in _as_list(q.get("amp", 0.0))):
+                raise ConfigError(f"{where}.amp: a tremor ({kind}) is sub-millimetre: each |amp| must be <= "
+                                  f"{TREMOR_AMP_MAX:g} m, got {q['amp']!r}")
+            if q.get("freq", 0.0) > TREMOR_FREQ_MAX:
+                raise ConfigError(f"{where}.freq: a tremor's frequency must be <= {TREMOR_FREQ_MAX:g} Hz, "
+                                  f"got {q['freq']!r}")
         out.append(q)
         last = until
     return out
@@ -288,6 +312,7 @@ def validate(raw, base_dir=None):
         _set(out, key, None if derived else _check(key, spec, flat[key], dof))
     if out["device"]["watchdog"] is None:
         out["device"]["watchdog"] = 2.0 / out["servo_rate"]
+    _tremor(out)
     for side in ("master", "slave"):
         s = out[side]
         if s["E0"] > s["Ebar"]:
@@ -330,6 +355,29 @@ def validate(raw, base_dir=None):
             raise ConfigError(f"ve.T_file: intervals must lie in [ve.T_min, ve.T_max] = "
                               f"[{ve['T_min']:g}, {ve['T_max']:g}] s, got {T.min():g}..{T.max():g}")
     return out
+
+
+def _tremor(cfg):
+    """Give the hold and minjerk phases that give no amp the operator's tremor amplitude, and those
+    with a tremor but no freq a frequency drawn from the seed (``TREMOR_STREAM``), in place."""
+    op = cfg["operator"]
+    tr = op["tremor"]
+    if tr["freq_max"] < tr["freq_min"]:
+        raise ConfigError(f"operator.tremor.freq_max: must be >= operator.tremor.freq_min ({tr['freq_min']:g} Hz), "
+                          f"got {tr['freq_max']:g}")
+    todo = []
+    for q in op["phases"]:
+        if q["kind"] not in TREMOR_KINDS:
+            continue
+        if "amp" not in q and tr["amp"] > 0:
+            q["amp"] = tr["amp"]
+        if "freq" not in q and any(a != 0 for a in _as_list(q.get("amp", 0.0))):
+            todo.append(q)
+    if todo:
+        f = tremor_frequencies(np.random.default_rng([cfg["seed"], TREMOR_STREAM]), len(todo),
+                               (tr["freq_min"], tr["freq_max"]))
+        for q, fq in zip(todo, f, strict=True):
+            q["freq"] = float(fq)
 
 
 def _as_list(v):
