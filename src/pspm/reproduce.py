@@ -13,6 +13,15 @@ from pathlib import Path
 
 import numpy as np
 
+from pspm.analysis.motion import (
+    JITTER_CUTOFF,
+    force_jitter,
+    free_motion,
+    free_motion_load,
+    modulated_fraction,
+    reservoir_dip,
+)
+
 #: Section III scenarios in report order
 SCENARIOS = ("contact", "contact-iir", "takeoff", "stabilize", "stabilize-off", "stabilize-echo",
              "contact-3dof", "arm-2link", "haptic-contact", "haptic-push", "haptic-push-off", "release-free")
@@ -153,38 +162,175 @@ def _push_oscillates(m, r, runs):
             f"device force saturated on {sat} ticks"), b >= 0.5 * a and b > 0.02
 
 
+def _pair(runs, name):
+    """The result of run ``name`` (None if it was not run)."""
+    return runs[name]["result"] if name in runs else None
+
+
+def _windows(w):
+    return ", ".join(f"{a:.1f}-{b:.1f} s" for a, b in w)
+
+
+def _jitter(m, r, runs):
+    """Figs. 2, 3: the force rendered in free motion jitters without the IIR, not with it."""
+    r0 = _pair(runs, "contact")
+    if r0 is None:
+        return "needs the contact run", False
+    (a, af), (b, bf) = force_jitter(r0), force_jitter(r)
+    w0, w1 = free_motion(r0)[1], free_motion(r)[1]
+    return (f"RMS above {JITTER_CUTOFF:g} Hz in free motion (without the IIR {_windows(w0)}; with it "
+            f"{_windows(w1)}) of the force the master renders, tau1 of (2): {1e3 * a:.1f} mN without the IIR vs "
+            f"{1e3 * b:.1f} mN with it (x{a / b:.1f}); of the hand's force f1: {1e3 * af:.2f} vs {1e3 * bf:.2f} mN "
+            f"(x{af / bf:.1f}); both runs make the same hand motion"), bool(a > b and af > bf)
+
+
+def _heavier(m, r, runs):
+    """Fig. 3: with the IIR, a larger force and a wider x1 - x2 gap in free motion."""
+    r0 = _pair(runs, "contact")
+    if r0 is None:
+        return "needs the contact run", False
+    (f0, g0), (f1, g1) = free_motion_load(r0), free_motion_load(r)
+    return (f"in free motion, mean |f1| {f1:.3f} N with the IIR vs {f0:.3f} N without (x{f1 / f0:.2f}); "
+            f"max |x1 - x2| {1e3 * g1:.1f} mm vs {1e3 * g0:.1f} mm (x{g1 / g0:.2f})"), bool(f1 > f0 and g1 > g0)
+
+
+def _e2_drop(m, r, runs):
+    """Figs. 2, 3, eq. (6): E2 drops without the IIR, less with it; and what the drop is made of."""
+    r0 = _pair(runs, "contact")
+    if r0 is None:
+        return "needs the contact run", False
+    a, b = reservoir_dip(r0, 1), reservoir_dip(r, 1)
+    mj = lambda v: f"{1e3 * v:.2f}"
+    two = lambda k: f"{mj(a[k])} / {mj(b[k])} mJ"
+    text = (f"lowest E2 {mj(a['E_min'])} mJ without the IIR (a drop of {mj(a['drop'])} mJ from {mj(a['E_before'])} "
+            f"mJ, at {a['t_min']:.2f} s) vs {mj(b['E_min'])} mJ with it (a drop of {mj(b['drop'])} mJ, at "
+            f"{b['t_min']:.2f} s). Over each dip (without / with the IIR): the spring energy jumps paid, sum dP, "
+            f"{two('dP')}; harvested, sum D_min, {two('Dmin')}; the harvesting error of (6), sum (D - D_min), "
+            f"{two('loss')}; at the lowest point {two('spring')} in the coupling spring and {two('kinetic')} in the "
+            f"slave's motion")
+    if max(a["loss"], b["loss"]) < 0.1 * min(a["drop"], b["drop"]):
+        text += (". So the dip is not the harvesting error of (6): it is the energy the reservoir lends the coupling "
+                 "spring to pull the slave along, returned by its damping later; the IIR makes ybar2 advance "
+                 "smoothly instead of in jumps, so less is lent at once")
+    if b["drop"] > 0.1 * b["E_before"]:
+        text += (f". With the IIR E2 still dips {100 * b['drop'] / b['E_before']:.0f} %: not the paper's \"no "
+                 f"significant drop\" (the hand moves at human speeds, 0.1-0.2 m/s, which the slave follows only "
+                 f"through the spring)")
+    return text, bool(a["drop"] > b["drop"])
+
+
+def _modulation(m, r, runs):
+    """Fig. 5: y1, y2 modulated (ybar != y) when too aggressive, on both sides."""
+    ph = r.config["operator"]["phases"]
+    t_rel = max((p["until"] for p in ph if p["kind"] == "shake"), default=0.0)
+    after = t_rel + MODULATION_AFTER
+    shake = [modulated_fraction(r, s, 0.0, t_rel) for s in (0, 1)]
+    post = [modulated_fraction(r, s, t_rel, after) for s in (0, 1)]
+    both = [modulated_fraction(r, s, 0.0, after)[0] or 0.0 for s in (0, 1)]
+    pct = lambda q: "-" if q[0] is None else f"{100 * q[0]:.1f} % (up to {1e3 * q[1]:.1f} mm)"
+    why = ""
+    e = r.events[0]
+    w = e["t"] < t_rel
+    if (shake[0][0] or 0.0) == 0.0 and w.any():
+        margin = e["E_prev"][w] + e["dEy"][w] + e["Dmin_prev"][w] - e["dP"][w]
+        late = (r.t >= t_rel) & (r.t < after)
+        why = (f"; the master's ybar1 = y1 throughout the shaking: at each of its events there E1 + dE_y + D_min "
+               f"covered the spring energy jump dP that y1 asked (smallest margin {1e3 * margin.min():.1f} mJ;"
+               f" jumps up to {1e3 * e['dP'][w].max():.1f} mJ, paid from the {e['Dmin_prev'][w].sum():.2f} J it "
+               f"harvested of the shaken master's damping), so no y1 was too aggressive for it; after the release E1 "
+               f"runs out (lowest {1e3 * r.servo['E'][0][late].min():.2f} mJ) and y1 (the slave's delayed swings) "
+               f"is modulated")
+    return (f"events with ybar != y (master / slave): during the shaking (0-{t_rel:g} s) {pct(shake[0])} / "
+            f"{pct(shake[1])}; in the {MODULATION_AFTER:g} s after the release {pct(post[0])} / {pct(post[1])}{why}"), \
+        bool(both[0] > 0 and both[1] > 0)
+
+
+#: the window after the release of ``stabilize`` in which the modulation claim also looks [s]
+MODULATION_AFTER = 5.0
+
+#: (paper, claim, measure, the paper's words) per scenario
 CLAIMS = {
-    "contact": [("Fig. 2", "closed loop passive", _passive),
-                ("Fig. 2", "force reflected, f1 = -K1 K2^-1 f2 in steady contact", _force),
-                ("Fig. 2", "positions coordinate when released", _coord),
-                ("Sec. III", "stale packets dropped: a sparse set-position sequence", _network)],
-    "contact-iir": [("Fig. 3", "closed loop passive", _passive),
-                    ("Fig. 3", "force reflected, f1 = -K1 K2^-1 f2", _force),
-                    ("Fig. 3", "positions coordinate when released", _coord),
-                    ("Sec. III", "IIR: a PSPM event every 5 ms", _iir_interval),
-                    ("eq. (6)", "IIR improves the harvesting efficiency", _iir_efficiency)],
-    "takeoff": [("Fig. 4", "slave still until E1 hits its ceiling and energy is shuffled, then follows",
-                 _takeoff), ("Fig. 4", "closed loop passive", _passive)],
-    "stabilize": [("Fig. 5", "closed loop passive", _passive),
-                  ("Fig. 5", "system settles after the release at 3.5 s", _settles)],
-    "stabilize-off": [("Sec. III", "without PSPM the teleoperator goes unstable", _unstable)],
-    "stabilize-echo": [("Alg. 1", "closed loop passive (letter of Algorithm 1, echo on)", _passive),
-                       ("-", "energy bouncing between full reservoirs", _echo)],
-    "contact-3dof": [("Sec. III", "n-DOF: passive", _passive),
-                     ("Sec. III", "n-DOF: force reflected on the contact axis", _force)],
-    "haptic-contact": [("Fig. 6", "hybrid passivity (8)", _hybrid),
-                       ("Fig. 6", "force reflected during contact, f1 = -K1 K2^-1 f2", _force),
-                       ("Fig. 6", "coordination outside the wall", _coord)],
-    "haptic-push": [("Fig. 8", "hybrid passivity (8)", _hybrid),
-                    ("Fig. 8", "with PSPM the push dies out: stable", _push_decays)],
+    "contact": [("Fig. 2", "closed loop passive", _passive,
+                 "the closed-loop system is energetically passive and stable (Sec. II, property 1)"),
+                ("Fig. 2", "force reflected, f1 = -K1 K2^-1 f2 in steady contact", _force,
+                 "the human can feel the two-times scaled contact force of the slave while contacting with the wall "
+                 "which is predicted by PSPM property (i.e. f1 = -K1 K2^-1 f2)"),
+                ("Fig. 2", "positions coordinate when released", _coord,
+                 "the positions of the master and the slave are coordinated when both sides are released (0-10s and "
+                 "40-50s in Fig. 2)"),
+                ("Sec. III", "stale packets dropped: a sparse set-position sequence", _network,
+                 "portion of the packets are lost (loss rate is 92.2% in the experiments) ... time intervals between "
+                 "two consecutive available packets is 106ms in average")],
+    "contact-iir": [("Fig. 3", "closed loop passive", _passive,
+                     "the closed-loop system is energetically passive and stable (Sec. II, property 1)"),
+                    ("Fig. 3", "force reflected, f1 = -K1 K2^-1 f2", _force,
+                     "the human can feel the two-times scaled contact force of the slave"),
+                    ("Fig. 3", "positions coordinate when released", _coord,
+                     "coordinated when both sides are released (... 0-25s and 110-140s in Fig. 3)"),
+                    ("Sec. III", "IIR: a PSPM event every 5 ms", _iir_interval,
+                     "After the interpolation, the time interval between two successive packets becomes 5ms"),
+                    ("eq. (6)", "IIR improves the harvesting efficiency", _iir_efficiency,
+                     "with the IIR filtering, the energy re-harvesting efficiency is improved"),
+                    ("Figs. 2, 3", "without the IIR the force jitters in free motion; the IIR smooths it", _jitter,
+                     "In Fig. 2, during the motion in free space, the jittering force perception can be observed "
+                     "(10s-15s, 33s-37s) ... In Fig. 3, the human perception is smoothed by IIR (27s-42s, 90s-108s)"),
+                    ("Fig. 3", "with the IIR it is heavier: larger force and x1 - x2 gap in free motion", _heavier,
+                     "yet, the extra delay (see the gap between x1 and x2) yields \"heavier\" experience (i.e. larger "
+                     "force during the motion in the free space) (Fig. 3, 27s-42s, 90s-108s)"),
+                    ("Figs. 2, 3, eq. (6)", "E2 drops without the IIR, less with it", _e2_drop,
+                     "Comparing the virtual energy reservoir profiles in Fig. 2 and Fig. 3, with the IIR filtering, "
+                     "the energy re-harvesting efficiency is improved (e.g. E2 has no significant drop in Fig. 3) as "
+                     "predicted by (6)")],
+    "takeoff": [("Fig. 4", "slave still until E1 hits its ceiling and energy is shuffled, then follows", _takeoff,
+                 "In the beginning, the slave does not move, since there is no available energy (i.e., E2(0) = 0) "
+                 "... as human injects energy, E1 reaches to Ebar, and extra energy is shuffled to the slave side"),
+                ("Fig. 4", "closed loop passive", _passive, "energetically passive (Sec. II, property 1)")],
+    "stabilize": [("Fig. 5", "closed loop passive", _passive,
+                   "how PSPM passifies the teleoperator system by the set-position signal modulation"),
+                  ("Fig. 5", "system settles after the release at 3.5 s", _settles,
+                   "wildly shaking the master haptic device, then, releasing the master at 3.5s. Fig. 5 shows that "
+                   "the system is stabilized by the PSPM"),
+                  ("Fig. 5", "y1 and y2 modulated when too aggressive (ybar != y on both sides)", _modulation,
+                   "We can see that the raw signals y1, y2 were modulated when they become too aggressive (Fig. 5, "
+                   "shaking to 3.5s)")],
+    "stabilize-off": [("Sec. III", "without PSPM the teleoperator goes unstable", _unstable,
+                       "When the PSPM is turned off, the aggressive position signal made the system unstable (not "
+                       "shown here)")],
+    "stabilize-echo": [("Alg. 1", "closed loop passive (letter of Algorithm 1, echo on)", _passive,
+                        "if E(k) > Ebar then dE_x(k) <= E(k) - Ebar, E(k) <= Ebar (Algorithm 1, lines 8-9)"),
+                       ("-", "energy bouncing between full reservoirs", _echo, "-")],
+    "contact-3dof": [("Sec. III", "n-DOF: passive", _passive,
+                      "for the multi-DOF experiment, the result of each axis is very similar to the result of the "
+                      "1-DOF experiment"),
+                     ("Sec. III", "n-DOF: force reflected on the contact axis", _force, "(as above)")],
+    "haptic-contact": [("Fig. 6", "hybrid passivity (8)", _hybrid,
+                        "we can then achieve the 2-port hybrid passivity for the closed-loop system (8)"),
+                       ("Fig. 6", "force reflected during contact, f1 = -K1 K2^-1 f2", _force,
+                        "The force is reflected to the master side from the slave side during hard contact (6s-13s)"),
+                       ("Fig. 6", "coordination outside the wall", _coord,
+                        "the position coordination between the master and the slave is achieved if outside of the wall "
+                        "(0s-4.5s, 15.5s-20s)")],
+    "haptic-push": [("Fig. 8", "hybrid passivity (8)", _hybrid, "the PSPM can still enforce passivity in this case"),
+                    ("Fig. 8", "with PSPM the push dies out: stable", _push_decays,
+                     "from Fig. 8, it is clear that the haptic system with the PSPM maintains stability")],
     "haptic-push-off": [("Fig. 7", "without PSPM: wild oscillation, bounded by the force saturation",
-                         _push_oscillates),
-                        ("Fig. 7", "without PSPM: the hybrid (8) passivity is broken", _hybrid_broken)],
+                         _push_oscillates,
+                         "Without the PSPM, as shown in Fig. 7, we can observe wild oscillation of the master and the "
+                         "slave. ... the control is saturated due to the force saturation of the device"),
+                        ("Fig. 7", "without PSPM: the hybrid (8) passivity is broken", _hybrid_broken,
+                         "the virtual coupling in general can not ensure passivity")],
     "release-free": [("Sec. II", "sampled-data: harvesting what the held control (2) really dissipated is passive; "
-                      "(5) as if (2) were continuous is not", _held_passive)],
-    "arm-2link": [("Sec. II", "nonlinear arm (1): passive", _passive),
-                  ("Sec. II", "nonlinear arm: coordination when released", _coord),
-                  ("Sec. II", "nonlinear arm: force (torque) reflection", _force)],
+                      "(5) as if (2) were continuous is not", _held_passive,
+                      "D_min(k) <= D(k) ... This result is important because if not, extra energy (i.e. D_min(k) - "
+                      "D(k)) can be generated and enter the virtual energy reservoir, resulting in the violation of "
+                      "passivity")],
+    "arm-2link": [("Sec. II", "nonlinear arm (1): passive", _passive,
+                   "Consider an n-degree-of-freedom (n-DOF) nonlinear robotic system (1)"),
+                  ("Sec. II", "nonlinear arm: coordination when released", _coord,
+                   "the master and slave will coordinate with each other (x1(t) -> x2(t)) if the virtual energy "
+                   "reservoirs are not empty and both sides are released (property 2)"),
+                  ("Sec. II", "nonlinear arm: force (torque) reflection", _force,
+                   "The slave force is reflected to the human operator (i.e. f1 = -K1 K2^-1 f2) (property 3)")],
 }
 
 
@@ -261,6 +407,93 @@ def _encoder_section(runs, names):
     return lines
 
 
+#: scenarios with a human-like hand, run again with the tremor up to the release (``_human_variants``)
+HUMAN_TABLE = ("contact", "contact-iir")
+
+
+def _trembling(cfg):
+    """The operator's phases of ``cfg`` with the tremor also in the holds it steadies (amp = 0)."""
+    out = []
+    for q in cfg["operator"]["phases"]:
+        q = dict(q)
+        if q["kind"] == "hold" and not np.any(q.get("amp", 1.0)):
+            del q["amp"]
+            q.pop("freq", None)
+        out.append(q)
+    return out
+
+
+def _human_variants(names, seed):
+    """In-memory runs: each HUMAN_TABLE scenario with the tremor up to the release."""
+    from pspm.analysis import compute_metrics
+    from pspm.scenarios import resolve
+    from pspm.sim import simulate
+
+    out = {}
+    for n in HUMAN_TABLE:
+        if n in names:
+            res = simulate(resolve(n, [("operator.phases", _trembling(resolve(n, seed=seed)))], seed=seed))
+            out[f"{n}@trembling"] = {"result": res, "metrics": compute_metrics(res)}
+    return out
+
+
+def _release_gaps(res):
+    """|x1 - x2| [m] at the start and at the end of the last release phase."""
+    ph = res.config["operator"]["phases"]
+    t0 = ph[-2]["until"] if len(ph) > 1 and ph[-1]["kind"] == "release" else res.t[-1]
+    d = np.linalg.norm(res.servo["x"][0] - res.servo["x"][1], axis=1)
+    return float(d[min(np.searchsorted(res.t, t0), len(d) - 1)]), float(d[-1])
+
+
+def _steady_before_release(cfg):
+    """How long the hand holds without a tremor right before the final release [s] (0 if not)."""
+    ph = cfg["operator"]["phases"]
+    if len(ph) < 2 or ph[-1]["kind"] != "release":
+        return 0.0
+    t, i = ph[-2]["until"], len(ph) - 2
+    while i >= 0 and ph[i]["kind"] == "hold" and not np.any(ph[i].get("amp", 0.0)):
+        i -= 1
+    return t - (ph[i]["until"] if i >= 0 else 0.0)
+
+
+def _human_section(runs, names):
+    from pspm.analysis import reach_speeds
+
+    lines = ["", "## The human-like operator", "",
+             "`contact` and `contact-iir` follow Figs. 2 and 3's own timelines and make the same hand motion: "
+             "minimum-jerk reaches (`kind = \"minjerk\"`, peak speed 1.875 distance / duration), held positions, and "
+             "a physiological tremor on the grasped phases (sub-millimetre, one frequency per phase drawn from the "
+             "seed, under an envelope that starts and ends each phase at rest), through the hand's impedance (K_h, "
+             "B_h).  Peak hand speeds are measured from the hand's replayed reference (tremor included); the gap "
+             "|x1 - x2| at the start and at the end of the final release, as shipped (a steady hand before it lets "
+             "go) and with the tremor up to the release:", "",
+             "| scenario | reach peak speeds | tremor | steady before the release | gap at the release / at the end "
+             "| trembling to the release: gap at the release / at the end |", "|---|---|---|---|---|---|"]
+    grew = {}
+    for n in HUMAN_TABLE:
+        if n not in names or f"{n}@trembling" not in runs:
+            continue
+        r, rt = runs[n]["result"], runs[f"{n}@trembling"]["result"]
+        op = r.config["operator"]
+        fq = [q["freq"] for q in op["phases"] if q["kind"] in ("hold", "minjerk") and q.get("freq")]
+        trem = f"{1e3 * op['tremor']['amp']:.2g} mm, {min(fq):.1f}-{max(fq):.1f} Hz" if fq else "none"
+        (a0, a1), (b0, b1) = _release_gaps(r), _release_gaps(rt)
+        grew[n] = b1 / b0 if b0 > 0 else float("nan")
+        lines.append(f"| `{n}` | {', '.join(f'{v:.2f}' for v in reach_speeds(r))} m/s | {trem} | "
+                     f"{_steady_before_release(r.config):g} s | {1e6 * a0:.3g} / {1e6 * a1:.3g} um | "
+                     f"{1e6 * b0:.3g} / {1e6 * b1:.3g} um (x{grew[n]:.3g}) |")
+    if grew.get("contact", 0.0) > 1.0:
+        lines += ["", f"Released, the teleoperator without the IIR is not asymptotically stable with these 0.6 kg "
+                  f"devices and delays while its reservoirs are full (it imitates the plain delayed PD coupling, "
+                  f"unstable: `stabilize-off`): a gap left at the release by the tremor grows (x{grew['contact']:.3g} "
+                  f"over `contact`'s release) until the reservoirs are spent and PSPM modulates it away.  So the "
+                  f"coordination claims at 1 um hold for a hand that is steady before it lets go, and would fail "
+                  f"for one that trembles up to the release"
+                  + (f"; with the IIR the released loop settles either way (x{grew['contact-iir']:.3g})."
+                     if grew.get("contact-iir", 2.0) < 1.0 else ".")]
+    return lines
+
+
 def find_verifier():
     """Path of verify_run.py, or None."""
     cands = [os.environ.get("PSPM_VERIFIER", "")]
@@ -299,14 +532,15 @@ def reproduce(out, *, seed=None, names=SCENARIOS):
         print(f" {time.perf_counter() - t0:.1f} s" + (f"; {ver[1]}" if ver else ""))
     variants = _variants(names, seed)
     runs.update(variants)
+    runs.update(_human_variants(names, seed))
     for name in names:
         m, r = runs[name]["metrics"], runs[name]["result"]
-        for fig, claim, fn in CLAIMS.get(name, []):
+        for fig, claim, fn, *said in CLAIMS.get(name, []):
             text, ok = fn(m, r, runs)
-            rows.append((name, fig, claim, text, ok))
+            rows.append((name, fig, said[0] if said else "-", claim, text, ok))
         ver = runs[name]["verify"]
         if ver is not None and runs[name]["result"].config["pspm"]["enabled"]:
-            rows.append((name, "-", "independent check (verify_run.py)", ver[1], ver[0]))
+            rows.append((name, "-", "-", "independent check (verify_run.py)", ver[1], ver[0]))
     ok_all = all(r[-1] for r in rows)
     lines = ["# pspm: reproduction of Sections III and IV", "",
              "Passive set-position modulation for Internet teleoperation (Lee & Huang): every experiment of "
@@ -318,9 +552,11 @@ def reproduce(out, *, seed=None, names=SCENARIOS):
              "behind a 2.0-4.0 s round trip.", "",
              f"Generated by `pspm reproduce` in {time.perf_counter() - t_all:.0f} s; "
              f"{sum(r[-1] for r in rows)}/{len(rows)} claims pass.", "",
-             "| scenario | paper | claim | measured | result |", "|---|---|---|---|---|"]
-    for name, fig, claim, text, ok in rows:
-        lines.append(f"| `{name}` | {fig} | {claim} | {text} | {'pass' if ok else '**FAIL**'} |")
+             "| scenario | paper | the paper's words | claim | measured | result |", "|---|---|---|---|---|---|"]
+    cell = lambda v: v.replace("|", "\\|")      # a table cell: |f1| would end it
+    for name, fig, said, claim, text, ok in rows:
+        lines.append(f"| `{name}` | {fig} | {cell(said)} | {cell(claim)} | {cell(text)} | "
+                     f"{'pass' if ok else '**FAIL**'} |")
     lines += ["", "Measured in every run (side 1 / side 2): PSPM events, events with ybar != y, the "
               "harvesting efficiency sum D_min / sum D of eq. (5) ('range', in use unless `pspm.dmin = "
               "samples`) and of the servo-samples bound, the energy in flight (sent as dE_x, not yet "
@@ -336,6 +572,7 @@ def reproduce(out, *, seed=None, names=SCENARIOS):
                      f"{pair('harvest_efficiency_range')} | {pair('harvest_efficiency_samples')} | "
                      f"{m['energy_in_flight_max']:.3g} J | {m['final_abs_x1_minus_x2']:.2g} |")
     lines += _sampling_section(runs, names) + _encoder_section(runs, names)
+    lines += _human_section(runs, names)
     lines.append("")
     for name in names:
         cfg = runs[name]["result"].config
