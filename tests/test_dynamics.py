@@ -211,18 +211,23 @@ def test_substep_friction_dissipates():
 
 @pytest.mark.parametrize("kind,t0,t1,t", [(1, 0.0, 2.0, 0.5), (1, 0.0, 2.0, 1.9995), (1, 0.3, 2.0, 0.2998),
                                           (3, 0.0, 9.0, 1.234), (0, 0.0, 1.0, 0.5), (0, 0.0, 1.0, 0.9995),
-                                          (5, 0.0, 0.5, 0.2), (5, 0.0, 0.5, 0.4995), (5, 0.3, 2.0, 0.2998)])
-def test_hand_over_tick_is_the_script_at_each_substep(kind, t0, t1, t):
+                                          (5, 0.0, 0.5, 0.2), (5, 0.0, 0.5, 0.4995), (5, 0.3, 2.0, 0.2998),
+                                          (0, 0.0, 1.0, 0.05), (0, 0.0, 1.0, 0.9), (0, 0.0, 1.0, 0.1995),
+                                          (5, 0.0, 1.0, 0.05), (5, 0.0, 1.0, 0.9), (5, 0.0, 1.0, 0.7995),
+                                          (0, 0.0, 0.3, 0.1), (5, 0.0, 0.3, 0.2), (5, 0.0, 0.3, 0.1495)])
+@pytest.mark.parametrize("freq", [7.0, 0.0])
+def test_hand_over_tick_is_the_script_at_each_substep(kind, t0, t1, t, freq):
     """The fast recurrences of hand_over_tick give the script's own reference at every substep's
-    midpoint (a move that starts or ends inside the tick included; hold (0) and minjerk (5) with the
-    tremor amp, freq, also where its envelope starts or ends inside the tick)."""
+    midpoint (a move that starts or ends inside the tick included; hold (0) and minjerk (5) with and
+    without the tremor amp, freq: in its envelope's rise, steady part and fall, and where the
+    envelope changes form inside the tick)."""
     from pspm.dynamics import hand_over_tick, hand_reference
     n, nsub, dt = 2, 10, 1e-4
     start, target, amp = np.array([0.01, -0.02]), np.array([0.05, 0.03]), np.array([0.02, 0.01])
     xs, vs = np.zeros((nsub, n)), np.zeros((nsub, n))
-    hand_over_tick(kind, t0, t1, start, target, amp, 7.0, t, dt, xs, vs)
+    hand_over_tick(kind, t0, t1, start, target, amp, freq, t, dt, xs, vs)
     for k in range(nsub):
         x, v = np.zeros(n), np.zeros(n)
-        hand_reference(kind, t0, t1, start, target, amp, 7.0, t + (k + 0.5) * dt, x, v)
+        hand_reference(kind, t0, t1, start, target, amp, freq, t + (k + 0.5) * dt, x, v)
         np.testing.assert_allclose(xs[k], x, rtol=0, atol=1e-15)
         np.testing.assert_allclose(vs[k], v, rtol=1e-11, atol=1e-14)

@@ -54,19 +54,42 @@ def tremor_frequencies(rng, count, band):
 
 
 @njit(cache=True, inline="always")
+def _region(tau, T):
+    """Where tau [s] lies in a phase of length T [s] for the tremor's envelope: 0 outside (e = 0),
+    1 rising, 2 steady (e = 1), 3 falling; and the ramps' length r [s]."""
+    r = min(TREMOR_RAMP, 0.5 * T)
+    if T <= 0.0 or tau <= 0.0 or tau >= T:
+        return 0, r
+    if tau < r:
+        return 1, r
+    if tau > T - r:
+        return 3, r
+    return 2, r
+
+
+@njit(cache=True, inline="always")
 def _envelope(tau, T):
     """The tremor's envelope e and de/dtau [1/s] at tau [s] into a phase of length T [s]:
-    sin^2 rises over r = min(TREMOR_RAMP, T / 2), 1 between, sin^2 falls over the last r; e and
-    de/dtau vanish at both ends."""
-    if T <= 0.0 or tau <= 0.0 or tau >= T:
+    e = sin^2(pi tau / (2 r)) = 1/2 - 1/2 cos(pi tau / r) rises over r = min(TREMOR_RAMP, T / 2),
+    1 between, falls the same way over the last r; e and de/dtau vanish at both ends."""
+    reg, r = _region(tau, T)
+    if reg == 0:
         return 0.0, 0.0
-    r = min(TREMOR_RAMP, 0.5 * T)
-    if tau < r:
-        return np.sin(0.5 * np.pi * tau / r) ** 2, 0.5 * np.pi / r * np.sin(np.pi * tau / r)
-    if tau > T - r:
+    if reg == 1:
+        return 0.5 - 0.5 * np.cos(np.pi * tau / r), 0.5 * np.pi / r * np.sin(np.pi * tau / r)
+    if reg == 3:
         u = T - tau
-        return np.sin(0.5 * np.pi * u / r) ** 2, -0.5 * np.pi / r * np.sin(np.pi * u / r)
+        return 0.5 - 0.5 * np.cos(np.pi * u / r), -0.5 * np.pi / r * np.sin(np.pi * u / r)
     return 1.0, 0.0
+
+
+@njit(cache=True, inline="always")
+def _minjerk(t0, t1, t):
+    """Minimum-jerk fraction w = s^3 (10 - 15 s + 6 s^2) of the way at t [s] through [t0, t1] and
+    dw/dt [1/s] (s clamped to [0, 1])."""
+    T = t1 - t0
+    s = min(max((t - t0) / T, 0.0), 1.0)
+    return s * s * s * (10.0 + s * (-15.0 + 6.0 * s)), 30.0 * s * s * (1.0 - s) * (1.0 - s) / T
 
 
 @njit(cache=True)
@@ -89,10 +112,7 @@ def hand_reference(kind, t0, t1, start, target, amp, freq, t, xh, vh):
             xh[i] = start[i] + amp[i] * np.sin(om * (t - t0))
             vh[i] = amp[i] * om * np.cos(om * (t - t0))
     elif kind == 5:                        # minimum jerk: w = s^3 (10 - 15 s + 6 s^2)
-        T = t1 - t0
-        s = min(max((t - t0) / T, 0.0), 1.0)
-        w = s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
-        dw = 30.0 * s * s * (1.0 - s) * (1.0 - s) / T
+        w, dw = _minjerk(t0, t1, t)
         for i in range(n):
             xh[i] = start[i] + w * (target[i] - start[i])
             vh[i] = dw * (target[i] - start[i])
@@ -118,8 +138,37 @@ def hand_over_tick(kind, t0, t1, start, target, amp, freq, t, dt, xh_sub, vh_sub
     nsub, n = xh_sub.shape
     if kind == 1 and not (t0 < t + 0.5 * dt and t + (nsub - 0.5) * dt < t1):
         kind = -1                          # a move that starts or ends within the tick: in full
-    if kind == 0 and freq > 0.0:
-        kind = -2                          # a hold with a tremor: in full
+    if kind == 5 or (kind == 0 and freq > 0.0):
+        first, r = _region((t + 0.5 * dt) - t0, t1 - t0) if freq > 0.0 else (0, 0.0)
+        if freq > 0.0 and first != _region((t + (nsub - 0.5) * dt) - t0, t1 - t0)[0]:
+            kind = -2 - kind               # the tremor's envelope changes form within the tick: in full
+        else:                              # hold or minjerk, and the tremor by recurrences
+            for k in range(nsub):
+                w, dw = (0.0, 0.0) if kind == 0 else _minjerk(t0, t1, t + (k + 0.5) * dt)
+                for i in range(n):
+                    xh_sub[k, i] = start[i] + w * (target[i] - start[i])
+                    vh_sub[k, i] = dw * (target[i] - start[i])
+            if first == 0:
+                return
+            om = 2.0 * np.pi * freq
+            tau = (t + 0.5 * dt) - t0
+            c, sn, cd, sd = np.cos(om * tau), np.sin(om * tau), np.cos(om * dt), np.sin(om * dt)
+            # the envelope's angle pi tau / r (rising) or pi (T - tau) / r (falling), one substep on
+            ph = np.pi * tau / r if first == 1 else np.pi * ((t1 - t0) - tau) / r
+            ce, se = np.cos(ph), np.sin(ph)
+            cde, sde = np.cos(np.pi * dt / r), (1.0 if first == 1 else -1.0) * np.sin(np.pi * dt / r)
+            for k in range(nsub):
+                if first == 2:
+                    e, de = 1.0, 0.0
+                else:
+                    e = 0.5 - 0.5 * ce
+                    de = (0.5 if first == 1 else -0.5) * np.pi / r * se
+                for i in range(n):
+                    xh_sub[k, i] += amp[i] * e * sn
+                    vh_sub[k, i] += amp[i] * (de * sn + e * om * c)
+                c, sn = c * cd - sn * sd, sn * cd + c * sd
+                ce, se = ce * cde - se * sde, se * cde + ce * sde
+            return
     if kind == 0 or kind == 2 or kind == 4 or (kind == 1 and t1 <= t0):
         for k in range(nsub):              # a still hand (hold; release and push: unused)
             for i in range(n):
@@ -147,8 +196,8 @@ def hand_over_tick(kind, t0, t1, start, target, amp, freq, t, dt, xh_sub, vh_sub
                 vh_sub[k, i] = amp[i] * om * c
             c, sn = c * cd - sn * sd, sn * cd + c * sd
         return
-    # minjerk (a polynomial and the tremor), and the cases above marked to be done in full
-    kind = 1 if kind == -1 else HOLD if kind == -2 else kind
+    # the cases above marked to be done in full: -1 a move, -2 a hold, -7 a minjerk (with a tremor)
+    kind = 1 if kind == -1 else -2 - kind if kind <= -2 else kind
     for k in range(nsub):
         hand_reference(kind, t0, t1, start, target, amp, freq, t + (k + 0.5) * dt, xh_sub[k], vh_sub[k])
 
