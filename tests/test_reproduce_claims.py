@@ -6,7 +6,7 @@ import pytest
 from conftest import simulate_scenario
 
 from pspm import reproduce
-from pspm.analysis import compute_metrics, free_motion, modulated_fraction, reservoir_dip
+from pspm.analysis import compute_metrics, free_motion, modulated_fraction, reach_lows, reservoir_dip
 
 
 def _run(name, *sets):
@@ -96,6 +96,13 @@ def test_reservoir_dip_by_hand(runs):
         budget = (e["dEy"] + e["Dmin_prev"] - e["dP"] - e["dEx"] - e["dEd"])[w].sum()
         np.testing.assert_allclose(-d["drop"], budget, rtol=0, atol=1e-9)
         assert d["dP"] - d["Dmin"] == pytest.approx(d["drop"], abs=1e-9)      # nothing else moved
+        # the lowest E2 over each reach and the 1.5 s after it
+        lows, t0 = [], 0.0
+        for p in res.config["operator"]["phases"]:
+            if p["kind"] == "minjerk":
+                lows.append(E2[(t >= t0) & (t <= p["until"] + 1.5)].min())
+            t0 = p["until"]
+        assert reach_lows(res, 1) == lows and len(lows) == 3
 
 
 def test_free_motion_is_grasped_off_the_wall_and_moving(runs):

@@ -14,11 +14,13 @@ from pathlib import Path
 import numpy as np
 
 from pspm.analysis.motion import (
+    FREE_TAIL,
     JITTER_CUTOFF,
     force_jitter,
     free_motion,
     free_motion_load,
     modulated_fraction,
+    reach_lows,
     reservoir_dip,
 )
 
@@ -207,15 +209,24 @@ def _e2_drop(m, r, runs):
             f"{b['t_min']:.2f} s). Over each dip (without / with the IIR): the spring energy jumps paid, sum dP, "
             f"{two('dP')}; harvested, sum D_min, {two('Dmin')}; the harvesting error of (6), sum (D - D_min), "
             f"{two('loss')}; at the lowest point {two('spring')} in the coupling spring and {two('kinetic')} in the "
-            f"slave's motion")
+            f"slave's motion. Lowest E2 over each reach and the {FREE_TAIL:g} s after it: "
+            f"{', '.join(mj(v) for v in reach_lows(r0, 1))} mJ without the IIR vs "
+            f"{', '.join(mj(v) for v in reach_lows(r, 1))} mJ with it")
     if max(a["loss"], b["loss"]) < 0.1 * min(a["drop"], b["drop"]):
         text += (". So the dip is not the harvesting error of (6): it is the energy the reservoir lends the coupling "
                  "spring to pull the slave along, returned by its damping later; the IIR makes ybar2 advance "
                  "smoothly instead of in jumps, so less is lent at once")
     if b["drop"] > 0.1 * b["E_before"]:
-        text += (f". With the IIR E2 still dips {100 * b['drop'] / b['E_before']:.0f} %: not the paper's \"no "
-                 f"significant drop\" (the hand moves at human speeds, 0.1-0.2 m/s, which the slave follows only "
-                 f"through the spring)")
+        text += (f". With the IIR E2 still dips {100 * b['drop'] / b['E_before']:.0f} % in the first reach: not the "
+                 f"paper's \"no significant drop\"")
+        Ebar = r.config["slave"]["Ebar"]
+        later_a, later_b = reach_lows(r0, 1)[1:], reach_lows(r, 1)[1:]
+        if b["dEy"] == 0.0 and later_b and min(later_b) > 0.9 * Ebar:
+            text += (f"; there E2 starts from E2(0) = {mj(r.config['slave']['E0'])} mJ and nothing is shuffled to "
+                     f"it yet (dE_y = 0 over the dip: E1 is not yet full), while in the later reaches, with E1 full, "
+                     f"the master's overflow arrives as dE_y and with the IIR E2 stays within "
+                     f"{mj(Ebar - min(later_b))} mJ of its ceiling (no significant drop), without it it falls by "
+                     f"up to {mj(Ebar - min(later_a))} mJ")
     return text, bool(a["drop"] > b["drop"])
 
 

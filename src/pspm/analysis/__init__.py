@@ -12,10 +12,11 @@ from pspm.analysis.motion import (
     hand_trajectory,
     highpass_rms,
     modulated_fraction,
+    reach_lows,
     reach_speeds,
     reservoir_dip,
 )
 
 __all__ = ["compute_metrics", "energy_in_flight", "force_jitter", "free_motion", "free_motion_load",
-           "hand_trajectory", "highpass_rms", "modulated_fraction", "passivity_series", "reach_speeds",
+           "hand_trajectory", "highpass_rms", "modulated_fraction", "passivity_series", "reach_lows", "reach_speeds",
            "reservoir_dip"]

@@ -138,6 +138,19 @@ def reservoir_dip(res, side=1, *, t_from=None):
             "spring": float(0.5 * (K * d * d).sum()), "kinetic": float(res.servo["ke"][side][i])}
 
 
+def reach_lows(res, side=1, *, tail=FREE_TAIL):
+    """The lowest reservoir energy E of ``side`` [J] over each moving phase (``MOVING``) and the
+    ``tail`` [s] after it, in order."""
+    out, t0 = [], 0.0
+    E = res.servo["E"][side]
+    for p in res.config["operator"]["phases"]:
+        w = (res.t >= t0) & (res.t <= p["until"] + tail)
+        if p["kind"] in MOVING and w.any():
+            out.append(float(E[w].min()))
+        t0 = p["until"]
+    return out
+
+
 def modulated_fraction(res, side, t0=0.0, t1=np.inf):
     """Fraction of ``side``'s PSPM events in [t0, t1) [s] with ybar != y (None without events) and
     the largest |ybar - y| among them [m]."""
