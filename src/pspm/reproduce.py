@@ -222,8 +222,13 @@ def _e2_drop(m, r, runs):
         Ebar = r.config["slave"]["Ebar"]
         later_a, later_b = reach_lows(r0, 1)[1:], reach_lows(r, 1)[1:]
         if b["dEy"] == 0.0 and later_b and min(later_b) > 0.9 * Ebar:
-            text += (f"; there E2 starts from E2(0) = {mj(r.config['slave']['E0'])} mJ and nothing is shuffled to "
-                     f"it yet (dE_y = 0 over the dip: E1 is not yet full), while in the later reaches, with E1 full, "
+            e1, e2 = r.events[0], r.events[1]
+            full = e1["t"][(e1["t"] >= b["t_from"]) & (e1["dEx"] > 0)]
+            got = e2["t"][(e2["t"] >= b["t_from"]) & (e2["dEy"] > 0)]
+            when = (f": E1 reached its ceiling at {full[0]:.2f} s, its overflow first reached the slave at "
+                    f"{got[0]:.2f} s, after E2's lowest point" if len(full) and len(got) else "")
+            text += (f"; there E2 starts from E2(0) = {mj(r.config['slave']['E0'])} mJ and no energy is shuffled to "
+                     f"it over the dip (dE_y = 0{when}), while in the later reaches, with E1 full, "
                      f"the master's overflow arrives as dE_y and with the IIR E2 stays within "
                      f"{mj(Ebar - min(later_b))} mJ of its ceiling (no significant drop), without it it falls by "
                      f"up to {mj(Ebar - min(later_a))} mJ")
