@@ -9,7 +9,7 @@ During ``release`` the operator lets go (f = 0).  A phase starts where the previ
 A human-like hand: ``minjerk`` phases are minimum-jerk reaches (Flash & Hogan 1985), and ``hold``
 and ``minjerk`` phases may carry a physiological tremor, a sinusoid of sub-millimetre amplitude
 ``amp`` at ``freq`` (8-12 Hz) under a Hann-like envelope that starts and ends the phase with zero
-displacement, velocity and acceleration (so phases join smoothly).  Its frequency is drawn from
+displacement and velocity (so phases join without a step of the hand's force).  Its frequency is drawn from
 the run's seed by the config (``tremor_frequencies``), never from hidden state.
 
 The wall is a stiff unilateral spring-damper on one coordinate: penetration p = s (x_a - x_w)
@@ -25,12 +25,10 @@ from numba import njit
 #: minimum-jerk transfer to ``target`` over the phase, peak speed 1.875 |target - start| / T.
 #: hold and minjerk add the tremor amp e(t) sin(2 pi freq (t - t0)) when freq > 0.
 PHASE_KINDS = {"hold": 0, "move": 1, "release": 2, "shake": 3, "push": 4, "minjerk": 5}
-HOLD, RELEASE, PUSH, MINJERK = (PHASE_KINDS[k] for k in ("hold", "release", "push", "minjerk"))
+RELEASE, PUSH = PHASE_KINDS["release"], PHASE_KINDS["push"]
 #: the tremor's envelope rises over this time at a phase's start and falls over it at its end
 #: (at most half the phase each) [s]
 TREMOR_RAMP = 0.2
-#: minimum-jerk peak speed over distance / duration: max_s 30 s^2 (1 - s)^2 at s = 1/2
-MINJERK_PEAK = 1.875
 
 
 def tremor_frequencies(rng, count, band):
