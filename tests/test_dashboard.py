@@ -512,6 +512,14 @@ def test_bad_options_one_line_exit_2_nothing_written(tmp_path, capsys, argv, nee
     assert not out.exists()
 
 
+def test_teleop_out_defaults_only_with_the_dashboard(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert run_cli("teleop", "teleop-demo") == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("pspm: error: --out: required") and "\n" not in err, err
+    assert not (tmp_path / "runs").exists()
+
+
 def test_busy_port_is_one_line(tmp_path, capsys):
     pytest.importorskip("uvicorn")
     busy = socket.socket()

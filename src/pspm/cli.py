@@ -6,7 +6,10 @@ Bad input (unknown scenario or key, wrong type, out-of-range value) prints one l
 import argparse
 import json
 import math
+import os
 import sys
+import time
+from pathlib import Path
 
 
 def _cmd_list(a):
@@ -237,6 +240,12 @@ def _cmd_teleop(a):
         check_options(dashboard=a.dashboard, port=a.port, host=a.dashboard_host, open_browser=a.open)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
+    if a.out is None:
+        if not a.dashboard:
+            raise ConfigError("--out: required (only with --dashboard it defaults to a new runs/SCENARIO-TIME)")
+        # a person trying the page: a fresh directory each time, never one written before
+        a.out = os.path.join("runs", f"{Path(a.scenario).stem}-{time.strftime('%Y%m%d-%H%M%S')}")
+        print(f"run directory: {a.out}", flush=True)
     dashboard = None
     if a.dashboard:
         dashboard = {"host": a.dashboard_host, "port": a.port, "open": a.open}
@@ -307,7 +316,8 @@ def _parser():
                     help="with --realtime: the CPU to pin the loop to (default: the last one allowed)")
     tp = sub.add_parser("teleop", help="slave, relay and master on loopback in real time")
     tp.add_argument("scenario")
-    tp.add_argument("--out", required=True)
+    tp.add_argument("--out", default=None,
+                    help="output directory (required; with --dashboard default: a new runs/SCENARIO-TIME)")
     tp.add_argument("--seed", type=int, default=None)
     tp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     tp.add_argument("--partition", action="append", default=[], metavar="T0:T1",
