@@ -10,6 +10,8 @@ sealing and opening one data datagram and of one whole handshake, in-process; ``
 servo period p99 without and under a bounded loopback flood (two ~4 s side runs).
 ``lateness_bench`` (``pspm bench --lateness``): a side's tick lateness (p50, p99, max) and
 deadline misses without and with ``--realtime`` (SCHED_FIFO, mlockall, one CPU).
+``c_loop``: a plain C loop of ``contact``'s model (``pspm.bench_c``, compiled with ``cc -O2``
+when a compiler is there) over the same simulated time, and its time over pspm's (``ratio``).
 
 ``bench_sweep`` (``pspm bench --sweep``): a sweep of ``contact`` runs with random network draws
 (delay, loss, duplication) on a local Dask cluster, timed end to end, with the parallel
@@ -63,6 +65,8 @@ def bench(repeat=5, names=BENCH_SCENARIOS, udp=True, flood=True):
         res[name] = dict(simulated_seconds=cfg["duration"], core_seconds=best,
                          realtime_factor=cfg["duration"] / best, cold_start_seconds=inner,
                          cold_start_process_seconds=whole)
+    if "contact" in res:
+        res["c_loop"] = c_loop_ratio(res["contact"], repeat)
     if udp:
         from pspm.runtime.wire import crypto_costs, loopback_roundtrip
 
@@ -71,6 +75,17 @@ def bench(repeat=5, names=BENCH_SCENARIOS, udp=True, flood=True):
     if flood:
         res["flood"] = flood_bench()
     return res
+
+
+def c_loop_ratio(contact, repeat=5):
+    """The plain C loop of ``contact``'s model (``pspm.bench_c``) over the same simulated time,
+    and ``ratio``: its core time over pspm's (>= 1: pspm's compiled loop is as fast as C)."""
+    from pspm.bench_c import c_loop
+
+    r = c_loop(contact["simulated_seconds"], repeat)
+    if "core_seconds" in r:
+        r["ratio"] = r["core_seconds"] / contact["core_seconds"]
+    return r
 
 
 def _peer_socket(port):

@@ -76,6 +76,14 @@ def _cmd_bench(a):
         print(json.dumps(res))
     else:
         for name, r in res.items():
+            if name == "c_loop":
+                if "skipped" in r:
+                    print(f"{'c loop':<12} skipped: {r['skipped']}")
+                else:
+                    print(f"{'c loop':<12} the same contact model in plain C ({r['compiler']} {r['flags']}): "
+                          f"{1e3 * r['core_seconds']:.1f} ms for {r['simulated_seconds']:g} s; pspm's loop at "
+                          f"{r['ratio']:.2f}x its speed (goal >= 1.0)")
+                continue
             if name == "udp_loopback":
                 print(f"{'udp':<12} loopback round trip (seal, socket, replay window, open, both ways): "
                       f"p50 {r['roundtrip_us_p50']:.0f} us, p99 {r['roundtrip_us_p99']:.0f} us over {r['n']}")
