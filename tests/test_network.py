@@ -312,3 +312,20 @@ def test_read_trace_reads_one_or_two_columns(tmp_path):
     np.testing.assert_array_equal(read_trace(f), [[0.1], [0.25]])
     f.write_text("0.1, 0.2\n0.3 0.4\n")
     np.testing.assert_array_equal(read_trace(f), [[0.1, 0.2], [0.3, 0.4]])
+
+
+def test_schedule_follows_the_given_send_times():
+    """A VE's packets leave at its own update times: each copy arrives at the first tick at or
+    after send time + delay, and never on or before its send tick."""
+    from pspm.network.channel import make_schedule
+
+    rng = np.random.default_rng(5)
+    Ts = 1e-3
+    send = np.cumsum(rng.uniform(0.010, 0.050, 200))           # varying T_k [s]
+    spec = {"kind": "uniform", "min": 0.05, "max": 0.2}
+    sch = make_schedule(np.random.default_rng(1), n_sent=200, period=0.005, Ts=Ts, n_ticks=20000, delay_spec=spec,
+                        loss=0.0, duplicate=0.3, send_times=send)
+    assert len(sch.seq) > 200                                   # duplicates too
+    want = np.maximum(np.ceil((send[sch.seq] + sch.delay) / Ts - 1e-9), np.ceil(send[sch.seq] / Ts - 1e-9) + 1)
+    np.testing.assert_array_equal(sch.tick, want.astype(np.int64))
+    assert np.all(sch.tick * Ts > send[sch.seq] + 0.05 - Ts)
