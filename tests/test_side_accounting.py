@@ -10,8 +10,9 @@ each checked from the side's logs against the physics written out here (no share
   the next event's charge;
 - overflow of several events between two sends leaves, summed, with the next packet;
 - a peer over the ledger's caps stops the side with a fault;
-- the device hooks: saturation work (continuous sampling only), the path dissipation read and
-  reset, and a watchdog cut booked as the force up to the cut and none after.
+- continuous sampling: the saturation's work beyond (2) charged (a debt, never a credit);
+- the device hooks: the path dissipation read and reset, and a watchdog cut booked as the
+  force up to the cut and none after.
 
 These kill mutants of ``pspm.runtime.side`` that survived the earlier suite (see the README's
 testing section).
@@ -47,11 +48,13 @@ def spring(x, ybar, K):
     return 0.5 * K * (x - ybar) ** 2
 
 
-@pytest.mark.parametrize("enc", [0.0, 55e-6])
-def test_control_law_and_held_dissipation_from_the_logs(enc):
+@pytest.mark.parametrize("enc, dmin", [(0.0, "range"), (55e-6, "range"), (0.0, "samples"), (55e-6, "samples")])
+def test_control_law_and_held_dissipation_from_the_logs(enc, dmin):
     """With an encoder the booking uses the readings (xr, vr) and each change of force costs
-    its worst reading error eps |d tau| (``force_change_bound``)."""
-    cfg = cfg_of("slave.friction=0.0", "slave.force_limit=100.0", f"slave.encoder={enc}")
+    its worst reading error eps |d tau| (``force_change_bound``).  Each event harvests, per
+    ``harvest``'s rule, min(estimate, held) (0 when held < 0) less the charge it paid, the
+    estimate being (5) over the interval's range read (less 2 eps) or the samples bound."""
+    cfg = cfg_of("slave.friction=0.0", "slave.force_limit=100.0", f"slave.encoder={enc}", f'pspm.dmin="{dmin}"')
     K, B = cfg["slave"]["K"], cfg["slave"]["B"]
     fc = FakeClock()
     s, peer, net = make_side(cfg, 2, fc)
@@ -74,6 +77,27 @@ def test_control_law_and_held_dissipation_from_the_logs(enc):
     np.testing.assert_allclose(ev["Dmin_held"], want, rtol=1e-9, atol=1e-15)
     assert np.all(ev["Dmin_prev"] <= np.maximum(ev["Dmin_held"], 0.0) + 1e-15)   # harvested <= held
     assert np.all(ev["E"] >= 0.0)
+    # (5) over each interval: B (max - min - 2 eps)_+^2 / dt of the positions read at its ticks
+    start = np.concatenate([[0], tick[:-1]])
+    for k in range(1, len(tick)):
+        seg = x[start[k]:tick[k] + 1]
+        d = max(np.ptp(seg) - 2 * enc, 0.0)
+        assert ev["Dmin_range"][k] == pytest.approx(B * d * d / (sv["t"][tick[k]] - sv["t"][start[k]]), rel=1e-9,
+                                                    abs=1e-18)
+    est = ev["Dmin_samples"] if dmin == "samples" else ev["Dmin_range"]
+    H = ev["Dmin_held"]
+    D = np.where(H >= 0.0, np.minimum(est, H), 0.0)
+    paid = ev["charge"] - ev["debt"]
+    np.testing.assert_allclose(ev["Dmin_prev"], D - paid, rtol=0, atol=1e-15)
+    # the summary's held dissipation, the events numbered from 1, truth beside the readings
+    if not enc:
+        assert s.held_sum == pytest.approx(H.sum(), rel=1e-12, abs=1e-18)
+    else:
+        assert np.all(np.abs(sv["x2"] - sv["xr2"]) <= enc) and np.any(sv["x2"] != sv["xr2"])
+    np.testing.assert_array_equal(ev["k"], np.arange(1, len(ev["k"]) + 1))
+    # what the side sent is what its events let overflow, no more
+    rows = s.packets.sent_rows()
+    assert rows["dE"].sum() == pytest.approx(ev["dEx"].sum(), abs=1e-18)
 
 
 def test_iir_events_every_period_on_the_filter_of_the_newest_packet():
@@ -120,13 +144,14 @@ def test_pspm_off_credits_nothing_and_owes_nothing():
     assert s.debt == 0.0 and s.debt_max == 0.0 and m is not None
 
 
-def debt_run():
+def debt_run(*sets):
     """The master shaken by the hand, stiff and hardly damped at 250 Hz (B < K Ts / 2): the
     held control gives energy back each tick, and with reservoirs of 1 uJ and packets carrying
     nothing the events cannot always pay it (``test_sim_properties.LEAKY``, on the side)."""
     cfg = cfg_of("servo_rate=250", "network.period=0.004", "master.K=500.0", "master.B=0.5",
                  "master.friction=0.0", "master.Ebar=1e-6", "master.E0=1e-6", "master.force_limit=100.0",
-                 'operator.phases=[{until=0.5, kind="shake", amp=0.01, freq=3.0}, {until=9.0, kind="release"}]')
+                 'operator.phases=[{until=0.5, kind="shake", amp=0.01, freq=3.0}, {until=9.0, kind="release"}]',
+                 *sets)
     fc = FakeClock()
     dev = SimDevice(cfg, 1, clock=fc.clock)
     s, peer, net = make_side(cfg, 1, fc, device=dev)
@@ -157,6 +182,71 @@ def test_a_debt_is_carried_to_the_next_event_and_paid_before_anything_is_stored(
     np.testing.assert_allclose(charge, prev + np.maximum(-ev["Dmin_held"], 0.0), rtol=1e-12, atol=1e-18)
     assert np.all(ev["E"][debt > 0] <= 1e-18)                           # the reservoir gave all
     assert s.debt_max == pytest.approx(debt.max(), rel=1e-12)
+
+
+def test_pspm_off_owes_nothing_even_when_the_held_control_gives():
+    s, ev = debt_run("pspm.enabled=false")
+    assert ev["charge"].max() > 0.0                     # the held control gave (logged, not charged)
+    assert np.all(ev["debt"] == 0.0) and s.debt_max == 0.0 and np.all(ev["E_prev"] == 0.0)
+
+
+def test_continuous_sampling_charges_saturation_work_as_a_debt():
+    """A slave saturated at 0.5 N pulled 20 mm by its set-point: in continuous sampling the
+    work the saturated actuator did beyond (2) is charged, never credited (debt >= 0)."""
+    cfg = cfg_of('pspm.sampling="continuous"', "slave.force_limit=0.5", "slave.friction=0.0",
+                 "slave.Ebar=1.0", "slave.E0=0.5")
+    fc = FakeClock()
+    s, peer, net = make_side(cfg, 2, fc)
+    script(peer, net, steps(190))
+    with s:
+        s.run(duration=1.0)
+    ev, sv = table(s.events), table(s.servo)
+    # by hand: max((tau applied - tau (2)) . dx, 0) per tick, summed between events
+    tau = sv["tau2"]
+    app = np.clip(tau, -0.5, 0.5)
+    w = np.maximum((app[:-1] - tau[:-1]) * np.diff(sv["x2"]), 0.0)
+    W = np.concatenate([[0.0], np.cumsum(w)])
+    tick = np.searchsorted(sv["t"], ev["t"])
+    new_w = np.diff(np.concatenate([[0.0], W[tick]]))
+    prev = np.concatenate([[0.0], ev["debt"][:-1]])
+    np.testing.assert_allclose(ev["charge"], prev + new_w, rtol=1e-9, atol=1e-15)
+    assert ev["charge"].max() > 1e-6                    # saturation work was charged
+    assert np.all(ev["debt"] >= 0.0) and np.all(ev["charge"] >= 0.0) and np.all(ev["E"] >= 0.0)
+    # continuous: the estimate is harvested whole, less what was paid
+    paid = ev["charge"] - ev["debt"]
+    np.testing.assert_allclose(ev["Dmin_prev"], ev["Dmin_range"] - paid, rtol=0, atol=1e-15)
+
+
+def test_a_held_future_packet_does_not_drop_the_others():
+    """A packet stamped ahead waits; the ordinary packets taken in the same tick behind it are
+    credited at once, each exactly once."""
+    cfg = cfg_of()
+    fc = FakeClock()
+    s, peer, net = make_side(cfg, 2, fc)
+    net.deliver(T0 + 0.1, peer.seal(T0 + 0.4, (-0.04,), 3e-4))      # stamped 0.3 s ahead
+    for q in range(5):
+        net.deliver(T0 + 0.1, peer.seal(T0 + 0.05 + 0.001 * q, (-0.05,), 1e-5 * (q + 1)))
+    net.deliver(T0 + 0.5, peer.seal(T0 + 0.45, (-0.05,), 1e-5))       # an event after the held one's turn
+    with s:
+        s.run(duration=0.6)
+    ev = table(s.events)
+    first = ev["dEy"][ev["t"] < T0 + 0.2]
+    assert first.sum() == pytest.approx(1.5e-4, rel=1e-12)
+    assert ev["dEy"].sum() == pytest.approx(1.5e-4 + 3e-4 + 1e-5, rel=1e-12)
+    assert len(s.servo.data()) == int(round(0.6 / s.Ts)) + 1          # run(duration=...) is obeyed
+
+
+def test_the_fake_clock_run_has_no_misses_and_exact_periods():
+    cfg = cfg_of()
+    fc = FakeClock()
+    s, peer, net = make_side(cfg, 2, fc)
+    with s:
+        m = s.run(duration=0.5)
+    per = s.periods.kept()
+    assert len(per) == 500 and m["deadline_misses"] == 0
+    assert np.all(per >= s.Ts - 1e-5) and np.all(per <= s.Ts + 1e-4)
+    late = s.lateness.kept()
+    assert np.all(late >= 0.0) and np.all(late < 1e-4)
 
 
 def test_overflow_of_several_events_leaves_summed_with_the_next_packet():
@@ -203,18 +293,6 @@ def bare_side(*sets):
     fc = FakeClock()
     s, _, _ = make_side(cfg_of(*sets), 2, fc)
     return s
-
-
-@pytest.mark.parametrize("sampling, want", [("held", 0.0), ("continuous", 0.3)])
-def test_saturation_work_is_charged_in_continuous_sampling_only(sampling, want):
-    s = bare_side(f'pspm.sampling="{sampling}"')
-    dev = Hooks()
-    dev.take_sat_work = lambda: 0.3
-    s.dev = dev
-    assert s._sat_work() == want
-    s.dev = Hooks()                                     # a device that cannot tell: nothing
-    assert s._sat_work() == 0.0
-    s.sock.close()
 
 
 def test_path_dissipation_read_and_reset():

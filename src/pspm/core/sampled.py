@@ -79,6 +79,25 @@ def force_change_bound(tau, tau_prev, eps):
 
 
 @njit(cache=True, inline="always")
+def saturation_work(tau_applied, tau, x0, x1):
+    """Energy [J] >= 0 a saturated actuator put in beyond (2) over one tick, charged by
+    ``pspm.sampling = "continuous"`` (the held accounting books the applied force itself):
+    max(sum_i (tau_applied_i - tau_i) (x1_i - x0_i), 0).
+
+    Parameters
+    ----------
+    tau_applied, tau : ndarray, shape (n,)
+        Force applied over the tick (saturated) and the force (2) asked for [N].
+    x0, x1 : ndarray, shape (n,)
+        Positions at the start and at the end of the tick [m].
+    """
+    w = 0.0
+    for i in range(x0.shape[0]):
+        w += (tau_applied[i] - tau[i]) * (x1[i] - x0[i])
+    return w if w > 0.0 else 0.0
+
+
+@njit(cache=True, inline="always")
 def harvest(sampling, D_est, H, debt):
     """D_min(k-1) and the charge of an event from its interval's accounting.
 

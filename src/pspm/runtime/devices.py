@@ -115,7 +115,6 @@ class SimDevice:
         self.M = np.zeros((n, n))
         self.t = 0.0
         self.saturated = False
-        self.sat_work = 0.0       # energy the saturation put in beyond (2), since last taken [J]
         self.dissipation = 0.0    # int xd^T B xd dt since last taken [J]
 
     def start(self):
@@ -222,13 +221,10 @@ class SimDevice:
     def _tick(self):
         self._watch()
         on, axis, ws, wx, wk, wb = self.wall
-        x0 = self.x[0].copy()
         w, diss = plant_tick(0, self.model, self.mp, self.fric, self.B, self.x, self.v, self.tau, self.grasp,
                              self.Kh, self.Bh, self.xh_sub, self.vh_sub, self.push, on, axis, ws, wx, wk, wb, self.nsub,
                              self.Ts / self.nsub, *self.scratch)
         self.port_work += w
-        # beyond (2): what a saturated actuator put in (charged only by pspm.sampling = "continuous")
-        self.sat_work += max(float((self.tau[0] - self.tau_cmd) @ (self.x[0] - x0)), 0.0)
         self.dissipation += diss
         self.t += self.Ts
         self._script(self.t)
@@ -241,10 +237,6 @@ class SimDevice:
                    wk, wb, self.nsub, self.Ts / self.nsub, *self.scratch)
         read_encoder(self.x[0], self.v[0], self.enc, self.valpha, self.Ts, True, self.r.copy(), self.vr.copy())
         phase_advance(0.0, 0, *self.ph[:5], 0.0, self.hand_start.copy(), self.x[0], self.xh.copy(), self.vh.copy())
-
-    def take_sat_work(self):
-        w, self.sat_work = self.sat_work, 0.0
-        return w
 
 
 def _openhaptics(cfg, side):

@@ -35,7 +35,15 @@ import numpy as np
 
 from pspm.core.pspm import DMIN_SAMPLES, dmin_range, interval_reset, interval_track
 from pspm.core.pspm import event as pspm_event
-from pspm.core.sampled import SAMPLING_HELD, SAMPLINGS, charge_due, force_change_bound, harvest, held_dissipation
+from pspm.core.sampled import (
+    SAMPLING_HELD,
+    SAMPLINGS,
+    charge_due,
+    force_change_bound,
+    harvest,
+    held_dissipation,
+    saturation_work,
+)
 from pspm.network.channel import ACCEPT
 from pspm.network.iir import iir_alpha, iir_step
 from pspm.runtime import wire
@@ -275,6 +283,7 @@ class Side:
         a, b = np.zeros(n), np.ones(n)
         pspm_event(True, b, a, a, self.K, 0.0, 0.0, 0.0, 0.0, 1.0, True, np.zeros(n))
         held_dissipation(a, a, b, a, self.K)
+        saturation_work(a, b, a, b)
         force_change_bound(a, b, b)
         harvest(SAMPLING_HELD, 1.0, 0.5, 0.0)
         charge_due(SAMPLING_HELD, 0.0, 0.0)
@@ -312,13 +321,6 @@ class Side:
         if ke is not None:
             return ke()
         return 0.5 * float(np.sum(self.mass * v * v))     # a real device: its configured mass
-
-    def _sat_work(self):
-        # pspm.sampling = "continuous" only: energy a saturated actuator put in beyond (2) (sim
-        # devices know it); the held accounting books the force applied, saturated or not
-        take = getattr(self.dev, "take_sat_work", None)
-        w = take() if take is not None else 0.0
-        return w if self.sampling != SAMPLING_HELD else 0.0
 
     def _dissipation(self):
         d = getattr(self.dev, "dissipation", None)
@@ -399,6 +401,7 @@ class Side:
         x0 = x.copy()
         xmax, xmin, x_prev = x.copy(), x.copy(), x.copy()
         tau_app = np.zeros(n)                  # the force applied over the last tick [N]
+        tau2 = np.zeros(n)                     # the force (2) asked for over the last tick [N]
         acc_s, held, budget, t_prev, pend_in, pend_out, k_ev = 0.0, 0.0, 0.0, None, 0.0, 0.0, 0
         started = False
         ynew = np.zeros(n)
@@ -434,6 +437,10 @@ class Side:
                 # the samples bound over the tick's real length (a real device may skip), and what
                 # the force held since the last reading really dissipated: a stall is one long tick
                 acc_s += interval_track(x, x_prev, B, t - t_last, xmax, xmin, self.enc)
+                if self.sampling != SAMPLING_HELD and self.enabled:
+                    # the paper's letter: what the saturation put in beyond (2) is a charge (the
+                    # held accounting books the applied force, saturated or not, itself)
+                    self.debt += saturation_work(tau_app, tau2, x_prev, x)
                 h, b = self._book_held(tau_app, x_prev, x, ybar)
                 held += h
                 budget += b
@@ -468,7 +475,6 @@ class Side:
             elif got:
                 ynew[:] = ylatest
                 event = True
-            self.debt += self._sat_work()
             Hnet = held - budget
             if not event and self.enabled and charge_due(self.sampling, Hnet, self.debt):
                 ynew[:] = y          # a charge is due: an event now (same y) pays it
@@ -507,6 +513,7 @@ class Side:
             if it > 0 and self.has_enc:   # worst error of the booked work from this change of force
                 budget += force_change_bound(app, tau_app, self.enc)
             tau_app[:] = app
+            tau2[:] = tau
             r = self.servo.row()
             r[0] = t
             xt, vt = truth() if truth is not None else (x, v)
