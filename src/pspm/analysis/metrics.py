@@ -59,6 +59,9 @@ def passivity_series(res):
         V2 = 0.5 * (M2 * ve["v"] ** 2).sum(axis=1) + _quad(ve["x"] - ve["ybar"], _K(cfg, "slave", n)) + ve["E"]
         vh = 0.5 * (ve["v"] + ve["v_next"])
         W2 = np.concatenate([[0.0], np.cumsum((ve["f"] * vh).sum(axis=1) * ve["T"])])
+        if "E_w" in ve:   # a MuJoCo VE: the whole world's energy is stored, and the world has no other port
+            V2 = ve["E_w"] + _quad(ve["x"] - ve["ybar"], _K(cfg, "slave", n)) + ve["E"]
+            W2 = np.zeros(len(W2))
         # the step in progress at each row, as the energy in flight counts events (an event and
         # the servo row of its tick: within a quarter servo period)
         eps = 0.25 / cfg["servo_rate"]
@@ -86,9 +89,10 @@ def force_reflection(res, *, v_tol=1e-3):
     Returns (ratio, expected -K1/K2 (axis 0), number of samples); ratio None without contact.
     """
     cfg, sv = res.config, res.servo
-    if not cfg["slave"]["wall"]["enabled"]:
+    mujoco = cfg.get("ve", {}).get("engine") == "mujoco"     # the scene's contact: measured on axis 0
+    if not cfg["slave"]["wall"]["enabled"] and not mujoco:
         return None, None, 0
-    a = cfg["slave"]["wall"]["axis"]
+    a = 0 if mujoco else cfg["slave"]["wall"]["axis"]
     f1, f2 = sv["f"][0][:, a], sv["f"][1][:, a]
     still = (np.abs(sv["v"][0]).max(axis=1) < v_tol) & (np.abs(sv["v"][1]).max(axis=1) < v_tol)
     grasp = np.zeros(len(res.t), bool)
@@ -118,6 +122,23 @@ def coordination(res, *, tail=2.0):
     return out
 
 
+def ve_audit(ve):
+    """The energy audit of a MuJoCo VE (``pspm.sim.mujoco_ve``) from its per-step columns [J].
+
+    ``ve_generated_energy``: sum over the steps of G_k > 0, G_k = E_w(t_k + T_k) - E_w(t_k) - W_k
+    (the world's energy change less the coupling's work on it); ``ve_generated_net``: sum of all
+    G_k (< 0: the world dissipated more than it made, as MuJoCo measures its energy);
+    ``ve_generated_max_step``: the largest G_k; ``ve_audit_charged``: what ``ve.audit = "charge"``
+    added to the VE's debt; ``ve_coupling_work``: sum W_k; ``ve_world_energy_change``:
+    E_w at the end less at the start.
+    """
+    G = ve["G"]
+    return {"ve_generated_energy": float(G[G > 0].sum()), "ve_generated_net": float(G.sum()),
+            "ve_generated_max_step": float(G.max(initial=0.0)), "ve_generated_steps": int((G > 0).sum()),
+            "ve_audit_charged": float(ve["audit_charge"].sum()), "ve_coupling_work": float(ve["W"].sum()),
+            "ve_world_energy_change": float(ve["E_w_next"][-1] - ve["E_w"][0]) if len(G) else 0.0}
+
+
 def compute_metrics(res):
     """All the metrics of a run, as a JSON-ready dict."""
     V, W = passivity_series(res)
@@ -133,6 +154,8 @@ def compute_metrics(res):
         m["hybrid_passivity_excess"] = float(np.max(ex))
         m["ve_steps"] = int(len(res.ve["t"]))
         m["ve_T_mean"] = float(np.mean(res.ve["T"]))
+        if "G" in res.ve:
+            m.update(ve_audit(res.ve))
     for s in range(2):
         e = res.events[s]
         D = float(np.sum(e["D"]))

@@ -23,6 +23,10 @@ DMIN_MODES = ("range", "samples")
 SAMPLING_MODES = ("held", "continuous")
 MODES = ("teleop", "haptic")
 VE_T_KINDS = ("uniform", "trace")
+VE_ENGINES = ("proxy", "mujoco")
+VE_AUDITS = ("report", "charge")
+#: how a device axis maps to the MuJoCo proxy body's position: a world axis, optionally reversed
+VE_AXES = ("x", "y", "z", "-x", "-y", "-z")
 
 
 #: a physiological tremor is sub-millimetre [m]; its frequency well below the servo rate [Hz]
@@ -131,10 +135,20 @@ SCHEMA = {
     "ve.T_min": Spec("float", 0.010, "haptic: shortest VE update interval [s]", gt=0),
     "ve.T_max": Spec("float", 0.050, "haptic: longest VE update interval [s]", gt=0),
     "ve.T_file": Spec("str", "", "haptic: trace of VE update intervals [s], one per line, cyclic"),
+    "ve.engine": Spec("choice", "proxy", "haptic: the VE, 'proxy' (the point proxy of (7)) or 'mujoco' (a MuJoCo "
+                      "scene; pip install 'pspm[mujoco]')", choices=VE_ENGINES),
+    "ve.model": Spec("str", "", "haptic, mujoco: the MJCF scene, a shipped name (mj-wall, mj-box, mj-peg) or a path"),
+    "ve.body": Spec("str", "proxy", "haptic, mujoco: the body the device drives (a free or slide-jointed body)"),
+    "ve.axes": Spec("strs", None, "haptic, mujoco: per device axis, the world axis of the body's position it maps "
+                    "to (default x, y, z for the first dof axes)", choices=VE_AXES),
+    "ve.timestep": Spec("float", 0.0, "haptic, mujoco: largest MuJoCo substep [s] (0: the MJCF's timestep); each "
+                        "T_k is split into equal substeps no longer", lo=0, hi=0.01),
+    "ve.audit": Spec("choice", "report", "haptic, mujoco: 'report' the energy the MuJoCo world generates, or "
+                     "'charge' it to the VE reservoir like a debt", choices=VE_AUDITS),
 }
 
 #: keys whose default depends on other keys (filled in by ``validate``)
-DERIVED = frozenset({"device.watchdog"})
+DERIVED = frozenset({"device.watchdog", "ve.axes"})
 
 PHASE_KEYS = {"until", "kind", "target", "amp", "freq", "force"}
 
@@ -243,6 +257,13 @@ def _check(key, spec, v, dof):
             return [float(e) for e in v]
         _check_number(key, spec, v)
         return float(v)
+    if k == "strs":
+        if not isinstance(v, list) or len(v) != dof or not all(isinstance(e, str) for e in v):
+            raise ConfigError(f"{key}: expected a list of {dof} strings (one per axis), got {v!r}")
+        for e in v:
+            if spec.choices and e not in spec.choices:
+                raise ConfigError(f"{key}: each must be one of {', '.join(map(repr, spec.choices))}, got {e!r}")
+        return list(v)
     if k == "phases":
         return _check_phases(key, v, dof)
     raise AssertionError(k)
@@ -312,6 +333,8 @@ def validate(raw, base_dir=None):
         _set(out, key, None if derived else _check(key, spec, flat[key], dof))
     if out["device"]["watchdog"] is None:
         out["device"]["watchdog"] = 2.0 / out["servo_rate"]
+    if out["ve"]["axes"] is None:
+        out["ve"]["axes"] = ["x", "y", "z"][:dof] if dof <= 3 else ["x"] * dof
     _tremor(out)
     for side in ("master", "slave"):
         s = out[side]
@@ -354,7 +377,31 @@ def validate(raw, base_dir=None):
         if T.min() < ve["T_min"] or T.max() > ve["T_max"]:
             raise ConfigError(f"ve.T_file: intervals must lie in [ve.T_min, ve.T_max] = "
                               f"[{ve['T_min']:g}, {ve['T_max']:g}] s, got {T.min():g}..{T.max():g}")
+    if ve["engine"] == "mujoco":
+        if out["mode"] != "haptic":
+            raise ConfigError("ve.engine: 'mujoco' needs mode = 'haptic'")
+        ve["model"] = _mjcf_file(ve["model"], base_dir)
+        if len(set(a.lstrip("-") for a in ve["axes"])) != len(ve["axes"]):
+            raise ConfigError(f"ve.axes: each world axis at most once, got {ve['axes']!r}")
+        if out["slave"]["wall"]["enabled"]:
+            raise ConfigError("slave.wall.enabled: must be false with ve.engine = 'mujoco' (walls are the scene's)")
     return out
+
+
+def _mjcf_file(f, base_dir):
+    """ve.model: a shipped scene's name (``pspm/scenarios/mjcf/NAME.xml``) or a path (relative to the
+    scenario file), resolved to an absolute path that exists."""
+    if not f:
+        raise ConfigError("ve.model: needed with ve.engine = 'mujoco' (a shipped scene name or an MJCF path)")
+    shipped = resources.files("pspm.scenarios") / "mjcf" / f"{f}.xml"
+    if "/" not in f and not f.endswith(".xml") and shipped.is_file():
+        return str(Path(str(shipped)).resolve())
+    p = Path(f)
+    if not p.is_absolute() and base_dir is not None and not p.exists():
+        p = Path(base_dir) / p
+    if not p.is_file():
+        raise ConfigError(f"ve.model: no shipped scene or file {f!r}")
+    return str(p.resolve())
 
 
 def _tremor(cfg):

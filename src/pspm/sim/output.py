@@ -74,6 +74,9 @@ def events_table(res):
 
 
 VE_AXES = ("x", "v", "x_next", "v_next", "f", "ybar")
+#: ve.csv columns of a MuJoCo VE (``pspm.sim.mujoco_ve``): the world's energy at t_k and t_k + T_k, the
+#: coupling's work on it, the generated energy G, the coupling's held dissipation, the audit's charge [J]
+VE_WORLD = ("E_w", "E_w_next", "W", "G", "Dh", "audit_charge")
 
 
 def ve_table(res):
@@ -85,6 +88,10 @@ def ve_table(res):
         data.append(ve[c])
     cols.append("E")
     data.append(ve["E"][:, None])
+    for c in VE_WORLD:     # a MuJoCo VE: the world's energy audit per step
+        if c in ve:
+            cols.append(c)
+            data.append(ve[c][:, None])
     return cols, np.hstack(data)
 
 

@@ -187,6 +187,10 @@ def prepare(cfg):
 
 def simulate(cfg):
     """Simulate a resolved teleoperation config and return its ``Result``."""
+    if cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco":   # a MuJoCo scene as the VE: its own driver
+        from pspm.sim.mujoco_ve import simulate as simulate_mujoco
+
+        return simulate_mujoco(cfg)
     args, sch = prepare(cfg)
     out = engine.run_loop(*args, True)
     (sx, sv, sf, stau, sy, syb, sE, ske, sW, sxr, svr, evf, evx, n_ev, evsum, acct, sent_x, sent_dE, stats, sat,
