@@ -336,9 +336,10 @@ def main(argv=None):
         return 2
     except ImportError as exc:       # an optional part (extra) or its native library is missing
         from pspm.runtime.openhaptics import DependencyNotInstalled
+        from pspm.sim.mujoco_ve import MujocoNotInstalled
         from pspm.sweep.store import DependencyNotInstalled as SweepDependencyNotInstalled
 
-        if not isinstance(exc, (DependencyNotInstalled, SweepDependencyNotInstalled)):
+        if not isinstance(exc, (DependencyNotInstalled, SweepDependencyNotInstalled, MujocoNotInstalled)):
             raise
         print(f"pspm: error: {exc}", file=sys.stderr)
         return 2

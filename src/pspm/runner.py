@@ -11,6 +11,10 @@ def format_summary(m):
     if "hybrid_passivity_margin" in m:
         lines.append(f"  hybrid passivity (8)   min port work + V(0) = {m['hybrid_passivity_margin']:.4g} J (>= 0); "
                      f"{m['ve_steps']} VE steps, mean T {1e3 * m['ve_T_mean']:.1f} ms")
+    if "ve_generated_energy" in m:
+        lines.append(f"  MuJoCo energy audit    generated {m['ve_generated_energy']:.4g} J over "
+                     f"{m['ve_generated_steps']} steps (net {m['ve_generated_net']:.4g} J), charged "
+                     f"{m['ve_audit_charged']:.4g} J; coupling work on the world {m['ve_coupling_work']:.4g} J")
     for s in (1, 2):
         eff = m[f"harvest_efficiency{s}"]
         mod = 100 * (m[f"modulated_fraction{s}"] or 0)

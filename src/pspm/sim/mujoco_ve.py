@@ -203,27 +203,38 @@ def world_step(mujoco, scene, ybar, K2, B2, T, x, v):
     N = max(1, int(np.ceil(T / scene.h_max - 1e-9)))
     h = T / N
     m.opt.timestep = h
-    sign, qadr, dadr, off = scene.sign, scene.qadr, scene.dadr, scene.offset
+    qpos, qvel, qfrc = d.qpos, d.qvel, d.qfrc_applied
+    passive, bias, act, cons = d.qfrc_passive, d.qfrc_bias, d.qfrc_actuator, d.qfrc_constraint
+    n = len(x)
+    axes = [(int(scene.qadr[i]), int(scene.dadr[i]), float(scene.sign[i]), float(scene.offset[i]), float(K2[i]),
+             float(B2[i]), float(ybar[i])) for i in range(n)]
     W = Dh = D = 0.0
-    f_sum = np.zeros(len(x))
-    x1 = np.empty_like(x)
+    f_sum = [0.0] * n
+    Fv = np.zeros(n)
+    x1 = np.empty(n)
     for _ in range(N):
-        Fs = K2 * (ybar - x)                  # the coupling's spring, held over the substep
-        d.qfrc_applied[dadr] = sign * Fs
-        # the rest of the world on the proxy: MuJoCo's forces less the coupling's damper
-        f_sum += sign * (d.qfrc_passive[dadr] - d.qfrc_bias[dadr] + d.qfrc_actuator[dadr]) + B2 * v
+        for i, (qa, da, sg, of, K, B, yb) in enumerate(axes):
+            Fs = K * (yb - x[i])               # the coupling's spring, held over the substep
+            qfrc[da] = sg * Fs
+            Fv[i] = Fs
+            # the rest of the world on the proxy: MuJoCo's forces less the coupling's damper
+            f_sum[i] += sg * (passive[da] - bias[da] + act[da]) + B * v[i]
         mujoco.mj_step2(m, d)
-        f_sum += sign * d.qfrc_constraint[dadr]
+        for i, (qa, da, sg, of, K, B, yb) in enumerate(axes):
+            f_sum[i] += sg * cons[da]
         mujoco.mj_step1(m, d)
-        x1[:] = sign * d.qpos[qadr] + off
-        v[:] = sign * d.qvel[dadr]
-        F = Fs - B2 * v                       # what the body got: implicit damper, -B2 v_{j+1}
-        Dh += held_dissipation(F, x, x1, ybar, K2)
-        W += float(F @ (x1 - x))
-        D += float((B2 * v * v).sum() * h)
+        for i, (qa, da, sg, of, K, B, yb) in enumerate(axes):
+            x1[i] = sg * qpos[qa] + of
+            vi = sg * qvel[da]
+            v[i] = vi
+            Fv[i] -= B * vi                    # what the body got: the implicit damper, -B2 v_{j+1}
+            W += Fv[i] * (x1[i] - x[i])
+            D += B * vi * vi * h
+        Dh += held_dissipation(Fv, x, x1, ybar, K2)
         x[:] = x1
-    d.qfrc_applied[dadr] = 0.0
-    return W, Dh, D, f_sum / N
+    for i, (qa, da, *_) in enumerate(axes):
+        qfrc[da] = 0.0
+    return W, Dh, D, np.array(f_sum) / N
 
 
 def simulate(cfg):

@@ -2,9 +2,9 @@
      20 g sphere on a slide joint along x at the box's mid-height, pushes the box's -x face; the box
      is a free body under gravity.  The proxy's centre meets the box at x = 0. -->
 <mujoco model="mj-box">
-  <option timestep="0.002" integrator="Euler" gravity="0 0 -9.81"/>
+  <option timestep="0.004" integrator="Euler" gravity="0 0 -9.81"/>
   <default>
-    <geom solref="0.004 1" solimp="0.95 0.99 0.001"/>
+    <geom solref="0.008 1" solimp="0.95 0.99 0.001"/>
   </default>
   <worldbody>
     <geom name="table" type="plane" size="1 1 0.1" friction="0.5 0.005 0.0001" rgba="0.7 0.6 0.5 1"/>
