@@ -63,6 +63,9 @@ def bench(repeat=5, names=BENCH_SCENARIOS, udp=True, flood=True):
         res[name] = dict(simulated_seconds=cfg["duration"], core_seconds=best,
                          realtime_factor=cfg["duration"] / best, cold_start_seconds=inner,
                          cold_start_process_seconds=whole)
+    mj = mujoco_bench(repeat)
+    if mj is not None:
+        res["mj-box"] = mj
     if udp:
         from pspm.runtime.wire import crypto_costs, loopback_roundtrip
 
@@ -71,6 +74,45 @@ def bench(repeat=5, names=BENCH_SCENARIOS, udp=True, flood=True):
     if flood:
         res["flood"] = flood_bench()
     return res
+
+
+#: the MuJoCo VE's bench: mj-box with every VE update T_k = 20 ms (issue 14's goal: >= 100x real time)
+MUJOCO_BENCH = ("mj-box", 0.020)
+
+_COLD_MJ = """
+import time
+t0 = time.perf_counter()
+from pspm.scenarios import resolve
+from pspm.sim import simulate
+simulate(resolve({name!r}, [("ve.T_min", {T!r}), ("ve.T_max", {T!r})]))
+print(time.perf_counter() - t0)
+"""
+
+
+def mujoco_bench(repeat=5):
+    """Real-time factor of ``mj-box`` at 20 ms VE updates (the whole MuJoCo driver: the device's
+    compiled chunks, MuJoCo's substeps and the audit, with its logs), best of ``repeat`` after a
+    warm-up, and its cold start; None without the ``mujoco`` extra."""
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        return None
+    from pspm.sim import simulate
+
+    name, T = MUJOCO_BENCH
+    cfg = resolve(name, [("ve.T_min", T), ("ve.T_max", T)])
+    simulate(cfg)
+    best = float("inf")
+    for _ in range(max(1, repeat)):
+        t0 = time.perf_counter()
+        simulate(cfg)
+        best = min(best, time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, "-c", _COLD_MJ.format(name=name, T=T)], capture_output=True, text=True,
+                         check=True)
+    return dict(simulated_seconds=cfg["duration"], core_seconds=best, realtime_factor=cfg["duration"] / best,
+                cold_start_seconds=float(out.stdout.strip().splitlines()[-1]),
+                cold_start_process_seconds=time.perf_counter() - t0, ve_T=T)
 
 
 def _peer_socket(port):

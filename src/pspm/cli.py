@@ -92,8 +92,9 @@ def _cmd_bench(a):
                       f"({r['ratio']:.2f}x; goal <= 2x); deadline misses {q['deadline_misses']} / "
                       f"{f['deadline_misses']}; flood datagrams read {f['flood_read']} of {r['flood_sent']}")
                 continue
+            what = f" (MuJoCo VE, T_k = {1e3 * r['ve_T']:g} ms, with logs; goal >= 100x)" if "ve_T" in r else ""
             print(f"{name:<12} {r['simulated_seconds']:>7g} s simulated in {1e3 * r['core_seconds']:.1f} ms "
-                  f"core -> {r['realtime_factor']:.0f}x real time; cold start {r['cold_start_seconds']:.2f} s")
+                  f"core -> {r['realtime_factor']:.0f}x real time; cold start {r['cold_start_seconds']:.2f} s{what}")
     return 0
 
 

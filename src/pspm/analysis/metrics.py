@@ -86,14 +86,14 @@ def _phase_windows(cfg, kind):
 def force_reflection(res, *, v_tol=1e-3):
     """Ratio f1/f2 in steady contact (slave on the wall, both nearly still, operator grasping).
 
-    Returns (ratio, expected -K1/K2 (axis 0), number of samples); ratio None without contact.
+    A MuJoCo VE (its contacts are the scene's): on the axis where the still, grasped proxy feels
+    the most force.  Returns (ratio, expected -K1/K2 (that axis), number of samples); ratio None
+    without contact.
     """
     cfg, sv = res.config, res.servo
-    mujoco = cfg.get("ve", {}).get("engine") == "mujoco"     # the scene's contact: measured on axis 0
+    mujoco = cfg.get("ve", {}).get("engine") == "mujoco"
     if not cfg["slave"]["wall"]["enabled"] and not mujoco:
         return None, None, 0
-    a = 0 if mujoco else cfg["slave"]["wall"]["axis"]
-    f1, f2 = sv["f"][0][:, a], sv["f"][1][:, a]
     still = (np.abs(sv["v"][0]).max(axis=1) < v_tol) & (np.abs(sv["v"][1]).max(axis=1) < v_tol)
     grasp = np.zeros(len(res.t), bool)
     t0 = 0.0
@@ -101,6 +101,9 @@ def force_reflection(res, *, v_tol=1e-3):
         if p["kind"] != "release":
             grasp |= (res.t >= t0) & (res.t < p["until"])
         t0 = p["until"]
+    a = (int(np.argmax(np.abs(sv["f"][1][still & grasp]).sum(axis=0))) if mujoco and (still & grasp).any()
+         else 0 if mujoco else cfg["slave"]["wall"]["axis"])
+    f1, f2 = sv["f"][0][:, a], sv["f"][1][:, a]
     m = still & grasp & (np.abs(f2) > 0.05)
     K1 = np.broadcast_to(np.asarray(cfg["master"]["K"], float), (cfg["dof"],))[a]
     K2 = np.broadcast_to(np.asarray(cfg["slave"]["K"], float), (cfg["dof"],))[a]

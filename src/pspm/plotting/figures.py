@@ -79,13 +79,35 @@ def plot_energies(res, ax=None):
     return ax
 
 
+def plot_ve_audit(res, ax=None):
+    """A MuJoCo VE's energy audit [mJ]: the world's energy E_w less E_w(0), the coupling's
+    cumulative work on it, and the cumulative generated energy sum G_k (positive steps only)."""
+    ax = ax or _plt().gca()
+    ve = res.ve
+    t1 = ve["t"] + ve["T"]
+    G = ve["G"]
+    ax.plot(t1, 1e3 * (ve["E_w_next"] - ve["E_w"][0]), "g-", lw=1, label=r"$E_w - E_w(0)$")
+    ax.plot(t1, 1e3 * np.cumsum(ve["W"]), "k-", lw=0.8, label=r"coupling work $\sum W_k$")
+    ax.plot(t1, 1e3 * np.cumsum(np.maximum(G, 0.0)), "r-", lw=1, label=r"generated $\sum (G_k)_+$")
+    ax.plot(t1, 1e3 * np.cumsum(G), "r:", lw=0.8, label=r"net $\sum G_k$")
+    ax.set_ylabel("MuJoCo world [mJ]")
+    ax.set_xlabel("time [s]")
+    ax.legend(loc="upper left", fontsize=7, ncol=2)
+    ax.grid(alpha=0.3)
+    return ax
+
+
 def plot_run(res, path, *, title=None):
-    """Write the three-panel figure of a run to ``path`` (PNG)."""
+    """Write the three-panel figure of a run to ``path`` (PNG); a MuJoCo VE adds its energy audit."""
     plt = _plt()
-    fig, axs = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
+    audit = res.ve is not None and "G" in res.ve
+    fig, axs = plt.subplots(4 if audit else 3, 1, figsize=(9, 9.5 if audit else 7.5), sharex=True)
     plot_positions(res, axs[0])
     plot_forces(res, axs[1])
     plot_energies(res, axs[2])
+    if audit:
+        axs[2].set_xlabel("")
+        plot_ve_audit(res, axs[3])
     c = res.config
     axs[0].set_title(title or f"{c['name']}: {c['description']}", fontsize=9)
     fig.tight_layout()

@@ -92,6 +92,10 @@ class Scene:
         The proxy's mass along each axis (its subtree mass) [kg].
     h_max : float
         Largest substep [s].
+    inertia : ndarray, shape (n,)
+        The proxy's mass and its joint's armature along each axis [kg] (for the world's force on it).
+    qadr_l, dadr_l, sign_l, offset_l : tuple
+        ``qadr``, ``dadr``, ``sign``, ``offset`` as Python numbers (the substep loop's scalars).
     """
 
     model: object
@@ -103,6 +107,11 @@ class Scene:
     offset: np.ndarray
     mass: np.ndarray
     h_max: float
+    inertia: np.ndarray
+    qadr_l: tuple
+    dadr_l: tuple
+    sign_l: tuple
+    offset_l: tuple
 
 
 def load_scene(cfg):
@@ -170,8 +179,11 @@ def load_scene(cfg):
     h_max = ve["timestep"] if ve["timestep"] > 0 else float(model.opt.timestep)
     mass = np.full(n, float(model.body_subtreemass[body]))
     mujoco.mj_resetData(model, data)
+    inertia = mass + model.dof_armature[dadr]
     return Scene(model=model, data=data, body=int(body), qadr=qadr, dadr=dadr, sign=sign, offset=offset,
-                 mass=mass, h_max=float(h_max))
+                 mass=mass, h_max=float(h_max), inertia=inertia, qadr_l=tuple(int(q) for q in qadr),
+                 dadr_l=tuple(int(q) for q in dadr), sign_l=tuple(float(q) for q in sign),
+                 offset_l=tuple(float(q) for q in offset))
 
 
 def world_energy(data):
@@ -196,45 +208,45 @@ def world_step(mujoco, scene, ybar, K2, B2, T, x, v):
     -------
     W, Dh, D, f_mean : float, float, float, ndarray (n,)
         The coupling's work on the world [J], its held dissipation [J], the damper's dissipation
-        sum B2 v_{j+1}^2 h [J], and the mean force of the rest of the world on the proxy's
-        joints [N].
+        sum B2 v_{j+1}^2 h [J], and the mean force of the rest of the world on the proxy over the
+        step [N], from its momentum: M_p (v(t_k + T) - v(t_k)) / T less the coupling's mean force
+        (M_p the proxy's mass and armature along the joint: exact for a slide-jointed body, for a
+        free body whose centre of mass is its origin).
     """
     m, d = scene.model, scene.data
     N = max(1, int(np.ceil(T / scene.h_max - 1e-9)))
     h = T / N
     m.opt.timestep = h
     qpos, qvel, qfrc = d.qpos, d.qvel, d.qfrc_applied
-    passive, bias, act, cons = d.qfrc_passive, d.qfrc_bias, d.qfrc_actuator, d.qfrc_constraint
+    qa, da, sg, of = scene.qadr_l, scene.dadr_l, scene.sign_l, scene.offset_l
     n = len(x)
-    axes = [(int(scene.qadr[i]), int(scene.dadr[i]), float(scene.sign[i]), float(scene.offset[i]), float(K2[i]),
-             float(B2[i]), float(ybar[i])) for i in range(n)]
+    yb, Kl, Bl = ybar.tolist(), K2.tolist(), B2.tolist()
+    v0 = v.copy()
     W = Dh = D = 0.0
-    f_sum = [0.0] * n
+    imp = [0.0] * n                            # the coupling's impulse
     Fv = np.zeros(n)
     x1 = np.empty(n)
     for _ in range(N):
-        for i, (qa, da, sg, of, K, B, yb) in enumerate(axes):
-            Fs = K * (yb - x[i])               # the coupling's spring, held over the substep
-            qfrc[da] = sg * Fs
+        for i in range(n):
+            Fs = Kl[i] * (yb[i] - x[i])        # the coupling's spring, held over the substep
+            qfrc[da[i]] = sg[i] * Fs
             Fv[i] = Fs
-            # the rest of the world on the proxy: MuJoCo's forces less the coupling's damper
-            f_sum[i] += sg * (passive[da] - bias[da] + act[da]) + B * v[i]
         mujoco.mj_step2(m, d)
-        for i, (qa, da, sg, of, K, B, yb) in enumerate(axes):
-            f_sum[i] += sg * cons[da]
         mujoco.mj_step1(m, d)
-        for i, (qa, da, sg, of, K, B, yb) in enumerate(axes):
-            x1[i] = sg * qpos[qa] + of
-            vi = sg * qvel[da]
+        for i in range(n):
+            x1[i] = sg[i] * qpos[qa[i]] + of[i]
+            vi = sg[i] * qvel[da[i]]
             v[i] = vi
-            Fv[i] -= B * vi                    # what the body got: the implicit damper, -B2 v_{j+1}
-            W += Fv[i] * (x1[i] - x[i])
-            D += B * vi * vi * h
+            F = Fv[i] - Bl[i] * vi             # what the body got: the implicit damper, -B2 v_{j+1}
+            Fv[i] = F
+            W += F * (x1[i] - x[i])
+            D += Bl[i] * vi * vi * h
+            imp[i] += F * h
         Dh += held_dissipation(Fv, x, x1, ybar, K2)
         x[:] = x1
-    for i, (qa, da, *_) in enumerate(axes):
-        qfrc[da] = 0.0
-    return W, Dh, D, np.array(f_sum) / N
+    for i in range(n):
+        qfrc[da[i]] = 0.0
+    return W, Dh, D, (scene.inertia * (v - v0) - np.array(imp)) / T
 
 
 def simulate(cfg):
