@@ -9,8 +9,8 @@ import sys
 
 import numpy as np
 import pytest
-
 from conftest import run_scenario_cli, simulate_scenario
+
 from pspm.analysis import compute_metrics
 from pspm.sim.output import write_run
 

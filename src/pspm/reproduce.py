@@ -5,6 +5,8 @@ each of the paper's claims beside the figure measured here and a pass/fail.  Whe
 independent checker ``verify_run.py`` is found (``$PSPM_VERIFIER`` or ``../shared/tools/`` from
 the working directory or the package's checkout), it is run on every output too.
 """
+import importlib.util
+import json
 import os
 import subprocess
 import sys
@@ -24,9 +26,20 @@ from pspm.analysis.motion import (
     reservoir_dip,
 )
 
+#: Section IV with a MuJoCo scene as the VE (the ``mujoco`` extra; left out without it)
+MUJOCO_SCENARIOS = ("mj-wall", "mj-box", "mj-peg")
+HAVE_MUJOCO = importlib.util.find_spec("mujoco") is not None
 #: Section III scenarios in report order
 SCENARIOS = ("contact", "contact-iir", "takeoff", "stabilize", "stabilize-off", "stabilize-echo",
-             "contact-3dof", "arm-2link", "haptic-contact", "haptic-push", "haptic-push-off", "release-free")
+             "contact-3dof", "arm-2link", "haptic-contact", "haptic-push", "haptic-push-off",
+             "release-free") + (MUJOCO_SCENARIOS if HAVE_MUJOCO else ())
+#: the shared checker's checks that take the VE for the point proxy of (7): they cannot apply to a MuJoCo VE
+#: (README, "A MuJoCo scene as the VE")
+MUJOCO_NA_CHECKS = ("ve-step", "ve-energy", "dmin-ve", "passivity", "passivity-w")
+#: haptic-push's push and network (Fig. 8) on mj-wall, with and without PSPM
+MJ_PUSH = [("operator.phases", [{"until": 0.5, "kind": "release"}, {"until": 0.6, "kind": "push", "force": 6.0},
+                                {"until": 30.0, "kind": "release"}]),
+           ("network.delay", {"kind": "uniform", "min": 1.0, "max": 2.0}), ("duration", 30.0)]
 #: scenarios run again with pspm.sampling = "continuous" (the letter of (5)) for the cost table
 SAMPLING_TABLE = ("contact", "contact-iir", "takeoff", "stabilize", "stabilize-echo", "contact-3dof", "arm-2link",
                   "haptic-contact", "haptic-push", "release-free")
@@ -162,6 +175,64 @@ def _push_oscillates(m, r, runs):
     sat = m["saturated_ticks1"]
     return (f"peak-to-peak of x1, x2: {1e3 * a:.0f} mm over 2-6 s, {1e3 * b:.0f} mm over the last 4 s; "
             f"device force saturated on {sat} ticks"), b >= 0.5 * a and b > 0.02
+
+
+def _mj_passive(m, r, runs):
+    tol = exact_tol(m)
+    return (f"max_t V(t) - V(0) - W(t) = {m['passivity_excess_max']:.2g} J with the MuJoCo world's energy in V "
+            f"(tol {tol:.2g} J); the world generated {1e3 * m['ve_generated_energy']:.3g} mJ over "
+            f"{m['ve_generated_steps']} of {m['ve_steps']} steps (net {1e3 * m['ve_generated_net']:.3g} mJ)"), \
+        m["passivity_excess_max"] <= tol + m["ve_generated_energy"]
+
+
+def _mj_force(m, r, runs):
+    ref = runs.get("haptic-contact")
+    if m["force_ratio"] is None or ref is None or ref["metrics"]["force_ratio"] is None:
+        return "no steady contact found (or haptic-contact not run)", False
+    p = ref["metrics"]["force_ratio"]
+    err = abs(m["force_ratio"] / m["force_ratio_expected"] - 1.0)
+    return (f"f1/f2 = {m['force_ratio']:.4f} vs -K1/K2 = {m['force_ratio_expected']:.3f} ({100 * err:.2f} %), "
+            f"haptic-contact's point proxy {p:.4f} (within 2 %)"), err <= 0.02 and abs(m["force_ratio"] / p - 1) <= 0.02
+
+
+def _mj_push(on):
+    def claim(m, r, runs):
+        v = runs.get(f"mj-wall@push{'' if on else '-off'}")
+        if v is None:
+            return "needs the push runs", False
+        return (_push_decays if on else _push_oscillates)(v["metrics"], v["result"], runs)
+    return claim
+
+
+def _mj_box(m, r, runs):
+    x = r.ve["x"][:, 0]
+    d = float(x.max())
+    mu_mg = 0.5 * 0.5 * 9.81
+    W = m["ve_coupling_work"]
+    return (f"the proxy pushed the box {1e3 * d:.1f} mm: coupling work on the world {1e3 * W:.1f} mJ against "
+            f"mu m g d = {1e3 * mu_mg * d:.1f} mJ of sliding friction; E2 dipped to {1e3 * m['E_min2']:.0f} mJ"), \
+        abs(W / (mu_mg * d) - 1.0) < 0.1
+
+
+def _mj_peg(m, r, runs):
+    ve = r.ve
+    hold = (ve["t"] > 10.5) & (ve["t"] < 13.0)
+    x, z, fz = ve["x"][hold, 0], ve["x"][hold, 1], ve["f"][hold, 1]
+    return (f"peg in the hole over 10.5-13 s: x {1e3 * x.min():.2f}..{1e3 * x.max():.2f} mm (hole +-1 mm), tip "
+            f"{1e3 * z.mean():.1f} mm (floor -40 mm), the floor's push {fz.mean():.2f} N; f1/f2 = "
+            f"{m['force_ratio']:.3f} on z"), bool(np.all(np.abs(x) <= 1e-3) and abs(z.mean() + 0.04) < 1e-3
+                                                   and fz.mean() > 0.5)
+
+
+def _mj_charge(m, r, runs):
+    v = runs.get("mj-box@charge")
+    if v is None:
+        return "needs the charge run", False
+    mc = v["metrics"]
+    return (f"ve.audit = charge: {1e3 * mc['ve_audit_charged']:.3g} mJ charged (= the generated energy), "
+            f"{1e3 * mc['charge_paid2']:.3g} mJ paid, unpaid debt {mc['debt_final2']:.2g} J; excess "
+            f"{mc['passivity_excess_max']:.2g} J <= unpaid debt"), \
+        mc["passivity_excess_max"] <= mc["debt_final2"] + exact_tol(mc) and mc["ve_audit_charged"] > 0
 
 
 def _pair(runs, name):
@@ -335,6 +406,23 @@ CLAIMS = {
                          "slave. ... the control is saturated due to the force saturation of the device"),
                         ("Fig. 7", "without PSPM: the hybrid (8) passivity is broken", _hybrid_broken,
                          "the virtual coupling in general can not ensure passivity")],
+    "mj-wall": [("Fig. 6", "MuJoCo wall: force reflected as with the point proxy", _mj_force,
+                 "The force is reflected to the master side from the slave side during hard contact (6s-13s)"),
+                ("Fig. 6", "MuJoCo wall: coordination outside the wall", _coord,
+                 "the position coordination between the master and the slave is achieved if outside of the wall"),
+                ("(8)", "MuJoCo wall: passive with the world's energy as storage", _mj_passive,
+                 "we can then achieve the 2-port hybrid passivity for the closed-loop system (8)"),
+                ("Fig. 8", "MuJoCo wall, the push behind 2-4 s: stable with PSPM", _mj_push(True),
+                 "from Fig. 8, it is clear that the haptic system with the PSPM maintains stability"),
+                ("Fig. 7", "MuJoCo wall, the push: oscillates without PSPM", _mj_push(False),
+                 "Without the PSPM, as shown in Fig. 7, we can observe wild oscillation")],
+    "mj-box": [("Sec. IV", "a 0.5 kg box pushed across a table with friction", _mj_box,
+                "in some haptic simulation systems with complex virtual environment ..., the update-rate from the "
+                "virtual world can be much slower w.r.t. the device servo-rate and possibly varying"),
+               ("(8)", "passive with the world's energy as storage", _mj_passive, "-"),
+               ("-", "the energy audit charged to the VE reservoir", _mj_charge, "-")],
+    "mj-peg": [("Sec. IV", "a peg into a hole with contact (2 DOF, gravity)", _mj_peg, "-"),
+               ("(8)", "passive with the world's energy as storage", _mj_passive, "-")],
     "release-free": [("Sec. II", "sampled-data: harvesting what the held control (2) really dissipated is passive; "
                       "(5) as if (2) were continuous is not", _held_passive,
                       "D_min(k) <= D(k) ... This result is important because if not, extra energy (i.e. D_min(k) - "
@@ -367,7 +455,43 @@ def _variants(names, seed):
         out[f"{n}@{tag}"] = {"result": res, "metrics": compute_metrics(res)}
     print(f"[+] {len(todo)} variant runs (pspm.sampling = continuous, {1e6 * TOUCH_ENCODER:.0f} um encoders) "
           f"{time.perf_counter() - t0:.1f} s")
+    mj = []
+    if "mj-wall" in names:
+        mj += [("mj-wall", "push", MJ_PUSH), ("mj-wall", "push-off", MJ_PUSH + [("pspm.enabled", False)])]
+    if "mj-box" in names:
+        mj += [("mj-box", "charge", [("ve.audit", "charge")])]
+    t0 = time.perf_counter()
+    for n, tag, sets in mj:
+        res = simulate(resolve(n, sets, seed=seed))
+        out[f"{n}@{tag}"] = {"result": res, "metrics": compute_metrics(res)}
+    if mj:
+        print(f"[+] {len(mj)} MuJoCo variant runs (the push with and without PSPM, the audit charged) "
+              f"{time.perf_counter() - t0:.1f} s")
     return out
+
+
+def _mujoco_section(runs, names):
+    """The MuJoCo VE's energy audit per scene, as a table."""
+    mj = [n for n in (*MUJOCO_SCENARIOS, "mj-wall@push", "mj-wall@push-off", "mj-box@charge") if n in runs]
+    if not mj:
+        return []
+    lines = ["", "## A MuJoCo scene as the VE: the energy audit", "",
+             "Per VE step k, G_k = E_w(t_k + T_k) - E_w(t_k) - W_k: the change of MuJoCo's energy of the world "
+             "(kinetic + potential, `mjENBL_ENERGY`) less the coupling's work on it.  G_k > 0 is energy the "
+             "world made (Euler's and the soft contacts' errors; soft-constraint energy released); dissipation "
+             "(friction, contact and joint damping) makes it negative.  The shared checker's checks of (7) "
+             f"({', '.join(MUJOCO_NA_CHECKS)}) take the VE for the point proxy and do not apply here.", "",
+             "| run | VE steps | generated sum (G_k)+ | steps with G_k > 0 | largest G_k | net sum G_k | coupling work "
+             "| world energy change | charged | unpaid debt |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for n in mj:
+        m = runs[n]["metrics"]
+        mj_ = lambda v: f"{1e3 * v:.4g} mJ"
+        lines.append(f"| `{n}` | {m['ve_steps']} | {mj_(m['ve_generated_energy'])} | {m['ve_generated_steps']} | "
+                     f"{mj_(m['ve_generated_max_step'])} | {mj_(m['ve_generated_net'])} | "
+                     f"{mj_(m['ve_coupling_work'])} | "
+                     f"{mj_(m['ve_world_energy_change'])} | {mj_(m['ve_audit_charged'])} | "
+                     f"{m['debt_final2']:.2g} J |")
+    return lines
 
 
 def _sampling_section(runs, names):
@@ -510,6 +634,23 @@ def _human_section(runs, names):
     return lines
 
 
+def _mujoco_verify(verifier, rundir):
+    """(ok, line): the shared checker on a MuJoCo VE's run, with --strict-controller; ok if every check
+    passes but those that take the VE for the point proxy of (7) (``MUJOCO_NA_CHECKS``, reported)."""
+    p = subprocess.run([sys.executable, str(verifier), str(rundir), "--strict-controller", "--json"],
+                       capture_output=True, text=True)
+    try:
+        res = json.loads(p.stdout)["checks"]
+    except (ValueError, KeyError):
+        return False, (p.stdout.strip() or p.stderr.strip()).splitlines()[-1:] or "no output"
+    fail = [c["name"] for c in res if c["status"] == "FAIL" and c["name"] not in MUJOCO_NA_CHECKS]
+    na = ", ".join(f"{c['name']} {c['status']}" for c in res if c["name"] in MUJOCO_NA_CHECKS)
+    n_ok = sum(c["status"] == "pass" for c in res if c["name"] not in MUJOCO_NA_CHECKS)
+    line = (f"verify (--strict-controller): {n_ok} checks pass{'; FAIL ' + ', '.join(fail) if fail else ''}; "
+            f"not applicable to a MuJoCo VE: {na}")
+    return not fail, line
+
+
 def find_verifier():
     """Path of verify_run.py, or None."""
     cands = [os.environ.get("PSPM_VERIFIER", "")]
@@ -544,6 +685,8 @@ def reproduce(out, *, seed=None, names=SCENARIOS):
                                text=True)
             line = p.stdout.strip().splitlines()[-1] if p.stdout.strip() else p.stderr.strip()
             ver = (p.returncode == 0, line + (" (--strict-controller)" if strict else ""))
+            if cfg["ve"]["engine"] == "mujoco":
+                ver = _mujoco_verify(verifier, out / name)
         runs[name]["verify"] = ver
         print(f" {time.perf_counter() - t0:.1f} s" + (f"; {ver[1]}" if ver else ""))
     variants = _variants(names, seed)
@@ -589,6 +732,7 @@ def reproduce(out, *, seed=None, names=SCENARIOS):
                      f"{m['energy_in_flight_max']:.3g} J | {m['final_abs_x1_minus_x2']:.2g} |")
     lines += _sampling_section(runs, names) + _encoder_section(runs, names)
     lines += _human_section(runs, names)
+    lines += _mujoco_section(runs, names)
     lines.append("")
     for name in names:
         cfg = runs[name]["result"].config

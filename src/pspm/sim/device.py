@@ -23,8 +23,15 @@ from numba import njit
 from pspm.core.pspm import DMIN_SAMPLES, dmin_range, interval_reset, interval_track
 from pspm.core.pspm import event as pspm_event
 from pspm.core.sampled import SAMPLING_HELD, charge_due, force_change_bound, harvest, held_dissipation
-from pspm.dynamics.interaction import PUSH, RELEASE, hand_over_tick, hand_reference, operator_force, \
-    phase_advance, wall_force
+from pspm.dynamics.interaction import (
+    PUSH,
+    RELEASE,
+    hand_over_tick,
+    hand_reference,
+    operator_force,
+    phase_advance,
+    wall_force,
+)
 from pspm.dynamics.plant import plant_tick
 from pspm.dynamics.robots import kinetic_energy
 from pspm.dynamics.sensor import read_encoder

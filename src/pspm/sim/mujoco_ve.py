@@ -275,7 +275,7 @@ def simulate(cfg):
         Ebar=float(dv["Ebar"]), sampling=SAMPLINGS[p["sampling"]], enc=axes(dv["encoder"], n),
         valpha=float(velocity_alpha(dv["velocity_cutoff"], Ts)), Kh=axes(cfg["operator"]["K"], n),
         Bh=axes(cfg["operator"]["B"], n), **dict(zip(("ph_t1", "ph_kind", "ph_target", "ph_amp", "ph_freq",
-                                                      "ph_force"), phase_arrays(cfg["operator"], n))),
+                                                      "ph_force"), phase_arrays(cfg["operator"], n), strict=True)),
         w_on=bool(w["enabled"]), w_axis=int(w["axis"]), w_side=float(w["side"]), w_x=float(w["position"]),
         w_K=float(w["stiffness"]), w_B=float(w["damping"]), nsub=nsub, Ts=Ts,
         period_ticks=int(round(cfg["network"]["period"] / Ts)), n_sent=int(sch[0].n_sent))
@@ -358,7 +358,6 @@ def _events(F, X):
 
 def _result(cfg, scene, Ts, n_ticks, ve_t, ve_T, sch, P, D, log, logs, vevf, vevx, vsc, vcnt, acct2, Result,
             packet_table):
-    n = cfg["dof"]
     t = np.arange(n_ticks) * Ts
     # side 2 on the servo ticks: the latest VE update at or before each tick (as the engine logs it)
     kr = np.maximum(np.searchsorted(ve_t, t + 1e-12, side="right") - 1, 0)
