@@ -162,3 +162,30 @@ def test_missing_extra_is_one_line(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "mujoco", None)     # import mujoco now raises ImportError
     err = _one_line_exit2(capsys, tmp_path)
     assert "pspm[mujoco]" in err
+
+
+def test_teleop_with_a_mujoco_ve_in_real_time(tmp_path):
+    """``pspm teleop mj-wall``: the slave is the MuJoCo VE at its varying rate, in real time over UDP
+    through the relay, against the simulated master (no time asserted: the machine stalls)."""
+    import subprocess
+
+    from conftest import read_csv
+
+    out = tmp_path / "rt"
+    r = subprocess.run([sys.executable, "-m", "pspm.cli", "teleop", "mj-wall", "--out", str(out), "--set",
+                        "duration=4", "--no-plot"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads((out / "slave" / "summary.json").read_text())["metrics"]
+    m = json.loads((out / "master" / "summary.json").read_text())["metrics"]
+    assert s["ve_steps"] > 4.0 / 0.05 and s["events"] > 10
+    assert 0.010 <= s["ve_T_mean"] <= 0.050
+    assert m["events"] > 10 and m["receiver"]["accepted"] > 10          # the device took the VE's packets
+    hdr, ve = read_csv(out / "slave" / "ve.csv")
+    assert len(ve) == s["ve_steps"] and "G" in hdr and "E_w" in hdr
+    T = ve[:, hdr.index("T")]
+    assert T.min() >= 0.010 - 1e-12 and T.max() <= 0.050 + 1e-12
+    # the VE's events are the core's: the energy identity of each
+    hdr_e, ev = read_csv(out / "slave" / "events.csv")
+    c = {k: ev[:, hdr_e.index(k)] for k in ("E_prev", "dEy", "Dmin_prev", "dP", "E", "dEx", "dEd")}
+    np.testing.assert_allclose(c["E"], c["E_prev"] + c["dEy"] + c["Dmin_prev"] - c["dP"] - c["dEx"] - c["dEd"],
+                               atol=1e-9)

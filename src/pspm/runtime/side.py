@@ -328,12 +328,12 @@ class Side:
         return d
 
     # -- network ---------------------------------------------------------------------------
-    def _drain(self, now):
-        """Receive what arrived, within ``BURST`` datagrams and ``RECV_BUDGET`` of a period; send
-        the handshake's datagrams (a hello due, a reply)."""
+    def _drain(self, now, budget=None):
+        """Receive what arrived, within ``BURST`` datagrams and ``RECV_BUDGET`` of a period (or
+        ``budget`` [s]); send the handshake's datagrams (a hello due, a reply)."""
         for data in self.transport.poll(now):
             self._sendraw(data, control=True)
-        end = self.clock() + RECV_BUDGET * self.Ts
+        end = self.clock() + (RECV_BUDGET * self.Ts if budget is None else budget)
         for i in range(BURST):
             if i and self.clock() > end:
                 self.budget_hits += 1
@@ -613,7 +613,10 @@ def side_main(args):
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     out = Path(args.out)
-    with Side(cfg, side, bind=bind, peer=peer, key=key, device=args.device, insecure=insecure, realtime=rt) as s:
+    cls = Side
+    if side == 2 and cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco":   # the slave is a MuJoCo VE
+        from pspm.runtime.mujoco_side import MujocoVESide as cls
+    with cls(cfg, side, bind=bind, peer=peer, key=key, device=args.device, insecure=insecure, realtime=rt) as s:
         def stop(signum, frame):
             s.stop = True
             s.stop_reason = s.stop_reason or f"stopped by {signal.Signals(signum).name}"

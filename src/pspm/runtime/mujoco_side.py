@@ -1,0 +1,193 @@
+"""The VE side of Sec. IV in real time: a MuJoCo scene at its slow, varying rate over UDP.
+
+``pspm side slave SCENARIO`` with ``ve.engine = "mujoco"`` runs this loop instead of a servo
+loop: the slave is the virtual environment.  Its updates t_k follow the host's monotonic clock
+with the intervals T_k of the config (``ve.T_kind``: uniform in [T_min, T_max] from the seed, or a
+trace; the same draw as the simulator's).  A scene whose step takes longer than its T_k starts
+its next update late: the update runs at once, counted as a deadline miss, the world still steps
+T_k (so the world's time falls behind the clock by the lateness, which the tick lateness
+statistics show).  At each t_k, as the
+simulator's driver (``pspm.sim.mujoco_ve``): take the datagrams that arrived (``Side._drain``:
+wire format 2, the receiver rule, the energy ledger), a PSPM event with the core's ``event`` on
+the proxy body's position (harvesting the coupling's held dissipation of the step before, the
+audit's charge with ``ve.audit = "charge"``), send one packet, and advance the world by T_k
+(``mujoco_ve.world_step``).  Everything else (keys, sessions, caps, logs that survive a signal) is
+``Side``'s.
+
+Outputs (the per-side run directory): servo.csv a row per VE update (t on the host clock, the
+proxy's x2, v2, f2, tau2, y2, ybar2, E2, ke2), events.csv, the packet logs, and ve.csv (the
+contract's columns with the world's energy audit).  May import: pspm.core, pspm.runtime,
+pspm.sim; ``mujoco`` lazily.
+"""
+import gc
+from pathlib import Path
+
+import numpy as np
+
+from pspm.core.pspm import event as pspm_event
+from pspm.core.sampled import SAMPLING_HELD, harvest
+from pspm.network.channel import ACCEPT
+from pspm.runtime.side import HOLD_MAX, RECV_BUDGET, SPIN, Side
+from pspm.sim.mujoco_ve import import_mujoco, load_scene, proxy_state, world_energy, world_step
+from pspm.sim.output import VE_AXES, VE_WORLD, axis_names, write_csv
+from pspm.sim.run import ve_intervals
+
+
+class _NoDevice:
+    """The VE side drives no device: the world is the scene."""
+
+    simulated = True
+
+    def close(self):
+        pass
+
+
+class MujocoVESide(Side):
+    """The slave side as a MuJoCo VE (a context manager, as ``Side``).
+
+    Parameters are ``Side``'s (``side`` must be 2; ``device`` is ignored): the scene comes from the
+    config's ``ve.model``, ``ve.body``, ``ve.axes``.
+    """
+
+    def __init__(self, cfg, side, **kw):
+        if side != 2:
+            raise ValueError("a MuJoCo VE is the slave side (side 2)")
+        import_mujoco()
+        self.scene = load_scene(cfg)       # a bad scene: one line before any socket opens
+        kw["device"] = _NoDevice()
+        cfg = {**cfg, "slave": {**cfg["slave"], "mass": self.scene.mass.tolist() if cfg["dof"] > 1
+                                else float(self.scene.mass[0])}}
+        super().__init__(cfg, side, **kw)
+        n = self.n
+        vcols = ["k", "t", "T"]
+        for c in VE_AXES:
+            vcols += axis_names(c, n)
+        vcols += ["E", *VE_WORLD]
+        self.ve_cols = vcols
+        self.ve_rows = []
+        self.ve_G = []
+
+    def run(self, *, duration=None, progress=None):
+        """Run the VE for ``duration`` [s] (default: the scenario's) or until ``stop``."""
+        mujoco = import_mujoco()
+        n, K, B = self.n, self.K, self.B
+        duration = self.cfg["duration"] if duration is None else duration
+        _, T_draw = ve_intervals({**self.cfg, "duration": duration})
+        sc, d = self.scene, self.scene.data
+        audit = self.cfg["ve"]["audit"] == "charge"
+        self._warm_up()
+        x, v = np.zeros(n), np.zeros(n)
+        proxy_state(sc, x, v)
+        world_step(mujoco, sc, x.copy(), K, B, 1e-6, x.copy(), v.copy())   # MuJoCo's first step, off the clock
+        mujoco.mj_resetData(sc.model, d)
+        mujoco.mj_step1(sc.model, d)
+        gc.collect()
+        gc.freeze()
+        self._frozen = True
+        if self.realtime is not None:
+            self.realtime.enter()
+        proxy_state(sc, x, v)
+        ybar, y, ylatest = x.copy(), x.copy(), x.copy()
+        H = Dd = 0.0
+        pend_in = pend_out = 0.0
+        started = False
+        k_ev = 0
+        t0 = self.clock()
+        t_rel, k, last_wall, next_progress = 0.0, 0, None, t0
+        while t_rel <= duration + 1e-12 and not (self.stop and k > 0) and k < len(T_draw):
+            t = t0 + t_rel
+            now = self.clock()
+            if now < t:
+                if t - now > SPIN:
+                    self.sleep(t - now - SPIN)
+                while self.clock() < t:
+                    pass
+                now = self.clock()
+            self.lateness.append(max(now - t, 0.0))
+            if last_wall is not None:
+                self.periods.append(now - last_wall)
+            if now - t > T_draw[k]:
+                self.misses += 1
+            # a late update runs now and the next one is due T_k after it
+            if now > t:
+                t_rel, t = now - t0, now
+            last_wall = now
+            # a tenth of the update's interval to receive (a servo period's tenth is too short for ~T_k / period
+            # datagrams), at most BURST datagrams
+            self._drain(now, budget=RECV_BUDGET * T_draw[k])
+            got = False
+            keep = []
+            for pkt in self.pending:
+                if t < pkt.t_send < t + HOLD_MAX:
+                    keep.append(pkt)
+                    continue
+                code, credit = self.receiver.offer(pkt)
+                self.ledger.carry(credit)
+                pend_in += credit
+                if code == ACCEPT:
+                    ylatest[:] = pkt.x
+                    got = True
+                    self.accept_t = (self.accept_t[0] if self.accept_t else t, t)
+            self.pending = keep
+            started = started or got
+            if started:
+                Dmin, charge = harvest(SAMPLING_HELD, max(H, 0.0), H, self.debt)
+                r = self.events.row()
+                E_prev = self.E if self.enabled else 0.0
+                dEy = self._credit(t, pend_in) if self.enabled else 0.0
+                ybp = ybar.copy()
+                self.E, dEx, dEd, dP, Dmin, paid = pspm_event(self.enabled, ylatest.copy(), x, ybp, K, E_prev, dEy,
+                                                         Dmin, charge, self.Ebar, self.echo, ybar)
+                self.debt = charge - paid if self.enabled else 0.0
+                self.debt_max = max(self.debt_max, self.debt)
+                self.held_sum += H
+                k_ev += 1
+                pend_in = 0.0
+                pend_out += dEx
+                y[:] = ylatest
+                r[:3] = (self.side, k_ev, t)
+                r[3:10] = (E_prev, dEy, Dmin, dP, self.E, dEx, dEd)
+                r[10:10 + 4 * n] = np.concatenate([x, y, ybp, ybar])
+                r[10 + 4 * n:] = (H, H, Dd, H, charge, self.debt)
+                H = Dd = 0.0
+            self._send(t, x, pend_out)
+            pend_out = 0.0
+            x_k, v_k, E_k = x.copy(), v.copy(), self.E
+            tau = -(K * (x - ybar) + B * v)
+            Ew0 = world_energy(d)
+            T = T_draw[k]
+            W, Dh, D, f = world_step(mujoco, sc, ybar.copy(), K, B, T, x, v)
+            Ew1 = world_energy(d)
+            G = Ew1 - Ew0 - W
+            H += Dh
+            Dd += D
+            charged = G if (audit and G > 0.0 and self.enabled) else 0.0
+            self.debt += charged
+            r = self.servo.row()
+            r[0] = t
+            r[1:1 + 6 * n] = np.concatenate([x_k, v_k, f, tau, y, ybar])
+            r[1 + 6 * n] = E_k
+            r[2 + 6 * n] = 0.5 * float(np.sum(sc.mass * v_k * v_k))
+            self.ve_rows.append([k, t, T, *x_k, *v_k, *x, *v, *f, *ybar, E_k, Ew0, Ew1, W, G, Dh, charged])
+            if progress is not None and now >= next_progress:
+                progress(self, t - t0)
+                next_progress = now + 0.5
+            t_rel += T
+            k += 1
+        return self.metrics(self.clock() - t0)
+
+    def metrics(self, wall):
+        m = super().metrics(wall)
+        G = np.array([r[-3] for r in self.ve_rows]) if self.ve_rows else np.zeros(0)
+        m.update(ve_steps=len(self.ve_rows), ve_generated_energy=float(G[G > 0].sum()),
+                 ve_generated_net=float(G.sum()), ve_generated_steps=int((G > 0).sum()),
+                 ve_audit_charged=float(sum(r[-1] for r in self.ve_rows)),
+                 ve_T_mean=float(np.mean([r[2] for r in self.ve_rows])) if self.ve_rows else None)
+        return m
+
+    def write(self, out, metrics, *, aborted=None):
+        super().write(out, metrics, aborted=aborted)
+        tab = np.array(self.ve_rows, float) if self.ve_rows else np.zeros((0, len(self.ve_cols)))
+        write_csv(Path(out) / "ve.csv", self.ve_cols, tab)
+
+
