@@ -189,3 +189,32 @@ def test_teleop_with_a_mujoco_ve_in_real_time(tmp_path):
     c = {k: ev[:, hdr_e.index(k)] for k in ("E_prev", "dEy", "Dmin_prev", "dP", "E", "dEx", "dEd")}
     np.testing.assert_allclose(c["E"], c["E_prev"] + c["dEy"] + c["Dmin_prev"] - c["dP"] - c["dEx"] - c["dEd"],
                                atol=1e-9)
+
+
+FREE_WALL = """<mujoco model="free-wall">
+  <option timestep="0.0005" integrator="Euler" gravity="0 0 0"/>
+  <default><geom condim="1" solref="0.002 1" solimp="0.99 0.999 0.001"/></default>
+  <worldbody>
+    <geom name="wall" type="box" pos="0.054 0 0" size="0.05 0.05 0.05"/>
+    <body name="tool" pos="-0.05 0 0">
+      <freejoint/>
+      <geom type="sphere" size="0.004" mass="0.001"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_a_free_body_as_the_proxy(tmp_path, checker):
+    """A free-jointed proxy (its other 3 translations and rotations left to the world) behaves as
+    mj-wall's slide-jointed one: the same force reflection, the device side passive."""
+    path = tmp_path / "free-wall.xml"
+    path.write_text(FREE_WALL)
+    r = simulate_scenario("mj-wall", ("ve.model", str(path)), ("ve.body", "tool"), ("duration", 14.0))
+    m = compute_metrics(r)
+    assert abs(m["force_ratio"] / m["force_ratio_expected"] - 1.0) < 0.02
+    assert m["passivity_excess_max"] <= 1e-9 + m["ve_generated_energy"]
+    write_run(r, tmp_path / "run", m)
+    res, _ = checker(tmp_path / "run", "--strict-controller")
+    bad = {c["name"]: c["status"] for c in res if c["name"] in DEVICE_CHECKS and c["status"] != "pass"}
+    assert not bad, bad

@@ -45,6 +45,7 @@ mean force of the rest of the world on the proxy's joints over the step, ybar, E
 ``audit_charge``.  May import: numpy, pspm.core, pspm.dynamics, pspm.network, pspm.scenarios,
 pspm.sim; ``mujoco`` lazily (the ``mujoco`` extra).
 """
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -188,7 +189,8 @@ def load_scene(cfg):
 
 def world_energy(data):
     """E_w [J]: MuJoCo's potential + kinetic energy of the world (valid after ``mj_step1``)."""
-    return float(data.energy[0] + data.energy[1])
+    e = data.energy.tolist()
+    return e[0] + e[1]
 
 
 def proxy_state(scene, out_x, out_v):
@@ -307,11 +309,11 @@ def simulate(cfg):
     done = 0
     for k in range(nK):
         tk = ve_t[k]
-        it_k = min(int(np.ceil((tk - 1e-12) / Ts)), n_ticks - 1)
+        it_k = min(math.ceil((tk - 1e-12) / Ts), n_ticks - 1)
         if it_k + 1 > done:       # the device's ticks up to this update (its packets of tick it_k included)
             dev.device_ticks(done, it_k + 1, P, D, len(sch[1].tick), True)
             done = it_k + 1
-        lim = int(np.floor(tk / Ts + 1e-9))
+        lim = math.floor(tk / Ts + 1e-9)
         if dev.receive(lim, it_k, at, aq, len(at), seen2, D.sent_dE, vcnt, vsc):
             ylatest2[:] = D.sent_x[vcnt[dev.C_NEWEST]]
             started2 = True
