@@ -6,6 +6,7 @@ checker under random T_k, the energy audit's bookkeeping, and the one-line error
 """
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -218,3 +219,13 @@ def test_a_free_body_as_the_proxy(tmp_path, checker):
     res, _ = checker(tmp_path / "run", "--strict-controller")
     bad = {c["name"]: c["status"] for c in res if c["name"] in DEVICE_CHECKS and c["status"] != "pass"}
     assert not bad, bad
+
+
+def test_scene_without_an_implicit_damper_is_refused(tmp_path, capsys):
+    src = (Path(__file__).resolve().parents[1] / "src/pspm/scenarios/mjcf/mj-wall.xml").read_text()
+    bad = tmp_path / "explicit.xml"
+    bad.write_text(src.replace('gravity="0 0 0"/>', 'gravity="0 0 0"><flag eulerdamp="disable"/></option>'))
+    err = _one_line_exit2(capsys, tmp_path, f've.model="{bad}"')
+    assert "eulerdamp" in err
+    bad.write_text(src.replace('integrator="Euler"', 'integrator="RK4"'))
+    assert "RK4" in _one_line_exit2(capsys, tmp_path, f've.model="{bad}"')

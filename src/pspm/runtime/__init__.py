@@ -8,9 +8,10 @@ sequence) on top of ``pspm.network.classify``.  ``relay``: a UDP relay that appl
 channel model (the simulator's code) to real datagrams.  ``side``: one side's soft real-time
 servo loop driving the same PSPM core and plant models as the simulator.  ``devices``: device
 backends (``sim``, ``simhw``; ``openhaptics`` as an optional extra) and their watchdog.
-``packetlog``: each side's log of the packets it sent and received, and the pair's loss figures
-and packets.csv from them.  ``realtime``: SCHED_FIFO, mlockall and CPU pinning of a servo loop.
-``teleop``: starts slave, relay and master and merges their outputs.  May import every lower
-layer (core, dynamics, network, scenarios, sim.run and sim.output for parameters and the run
-contract, analysis); never plotting at import time.
+``mujoco_side``: the slave as a MuJoCo VE at its varying rate (``pspm side slave`` with
+``ve.engine = "mujoco"``).  ``packetlog``: each side's log of the packets it sent and received,
+and the pair's loss figures and packets.csv from them.  ``realtime``: SCHED_FIFO, mlockall and
+CPU pinning of a servo loop.  ``teleop``: starts slave, relay and master and merges their
+outputs.  May import every lower layer (core, dynamics, network, scenarios, sim.run and
+sim.output for parameters and the run contract, analysis); never plotting at import time.
 """

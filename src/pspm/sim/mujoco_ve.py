@@ -128,6 +128,11 @@ def load_scene(cfg):
     if model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4:
         raise ConfigError(f"ve.model: {path!r} uses integrator RK4, which MuJoCo cannot split into mj_step1/"
                           "mj_step2; use Euler, implicit or implicitfast")
+    off = model.opt.disableflags
+    for flag, why in (("mjDSBL_DAMPER", "the coupling's damper B2 is the proxy's joint damping"),
+                      ("mjDSBL_EULERDAMP", "the coupling's damper must be implicit (-B2 v_{j+1})")):
+        if off & int(getattr(mujoco.mjtDisableBit, flag)):
+            raise ConfigError(f"ve.model: {path!r} disables {flag[7:].lower()} ({why}); enable it")
     body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, ve["body"])
     if body < 0:
         names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in range(1, model.nbody)]
