@@ -229,3 +229,23 @@ def test_scene_without_an_implicit_damper_is_refused(tmp_path, capsys):
     assert "eulerdamp" in err
     bad.write_text(src.replace('integrator="Euler"', 'integrator="RK4"'))
     assert "RK4" in _one_line_exit2(capsys, tmp_path, f've.model="{bad}"')
+
+
+def test_measured_update_intervals_in_real_time_only(tmp_path, capsys):
+    """ve.T_kind = "measured": in real time each T_k is the previous update's compute time, within
+    [T_min, T_max]; the simulator refuses it (a run must be reproducible from its seed)."""
+    import subprocess
+
+    from conftest import read_csv
+
+    assert "real time only" in _one_line_exit2(capsys, tmp_path, 've.T_kind="measured"')
+    out = tmp_path / "rt"
+    r = subprocess.run([sys.executable, "-m", "pspm.cli", "teleop", "mj-wall", "--out", str(out), "--set",
+                        "duration=3", "--set", 've.T_kind="measured"', "--set", "ve.T_min=0.002", "--no-plot"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    hdr, ve = read_csv(out / "slave" / "ve.csv")
+    T = ve[:, hdr.index("T")]
+    assert len(T) > 10 and T.min() >= 0.002 - 1e-12 and T.max() <= 0.050 + 1e-12
+    t = ve[:, hdr.index("t")]
+    assert np.all(np.diff(t) >= T[:-1] - 1e-9)        # the next update no sooner than T_k after

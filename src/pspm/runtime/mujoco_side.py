@@ -3,10 +3,12 @@
 ``pspm side slave SCENARIO`` with ``ve.engine = "mujoco"`` runs this loop instead of a servo
 loop: the slave is the virtual environment.  Its updates t_k follow the host's monotonic clock
 with the intervals T_k of the config (``ve.T_kind``: uniform in [T_min, T_max] from the seed, or a
-trace; the same draw as the simulator's).  A scene whose step takes longer than its T_k starts
-its next update late: the update runs at once, counted as a deadline miss, the world still steps
-T_k (so the world's time falls behind the clock by the lateness, which the tick lateness
-statistics show).  At each t_k, as the
+trace; the same draw as the simulator's), or with ``ve.T_kind = "measured"`` as a heavy scene
+runs: T_k is the time the previous update took to compute (its event, packet, world step and
+logs), within [T_min, T_max], so the world advances as much time as its computation costs.
+A scene whose step takes longer than its T_k starts its next update late: the update runs at
+once, counted as a deadline miss, the world still steps T_k (so the world's time falls behind the
+clock by the lateness, which the tick lateness statistics show).  At each t_k, as the
 simulator's driver (``pspm.sim.mujoco_ve``): take the datagrams that arrived (``Side._drain``:
 wire format 2, the receiver rule, the energy ledger), a PSPM event with the core's ``event`` on
 the proxy body's position (harvesting the coupling's held dissipation of the step before, the
@@ -72,7 +74,13 @@ class MujocoVESide(Side):
         mujoco = import_mujoco()
         n, K, B = self.n, self.K, self.B
         duration = self.cfg["duration"] if duration is None else duration
-        _, T_draw = ve_intervals({**self.cfg, "duration": duration})
+        measured = self.cfg["ve"]["T_kind"] == "measured"
+        T_lo, T_hi = self.cfg["ve"]["T_min"], self.cfg["ve"]["T_max"]
+        if measured:       # no draw: each T_k is the previous update's compute time (the first: T_min)
+            T_draw = np.full(int(np.ceil(duration / T_lo)) + 2, T_lo)
+        else:
+            _, T_draw = ve_intervals({**self.cfg, "duration": duration})
+        busy = None        # the previous update's compute time [s]
         sc, d = self.scene, self.scene.data
         audit = self.cfg["ve"]["audit"] == "charge"
         self._warm_up()
@@ -155,6 +163,8 @@ class MujocoVESide(Side):
             x_k, v_k, E_k = x.copy(), v.copy(), self.E
             tau = -(K * (x - ybar) + B * v)
             Ew0 = world_energy(d)
+            if measured and busy is not None:
+                T_draw[k] = min(max(busy, T_lo), T_hi)
             T = T_draw[k]
             W, Dh, D, f = world_step(mujoco, sc, ybar.copy(), K, B, T, x, v)
             Ew1 = world_energy(d)
@@ -169,6 +179,7 @@ class MujocoVESide(Side):
             r[1 + 6 * n] = E_k
             r[2 + 6 * n] = 0.5 * float(np.sum(sc.mass * v_k * v_k))
             self.ve_rows.append([k, t, T, *x_k, *v_k, *x, *v, *f, *ybar, E_k, Ew0, Ew1, W, G, Dh, charged])
+            busy = self.clock() - now
             if progress is not None and now >= next_progress:
                 progress(self, t - t0)
                 next_progress = now + 0.5

@@ -22,7 +22,7 @@ from pspm.network.channel import DELAYS, read_trace
 DMIN_MODES = ("range", "samples")
 SAMPLING_MODES = ("held", "continuous")
 MODES = ("teleop", "haptic")
-VE_T_KINDS = ("uniform", "trace")
+VE_T_KINDS = ("uniform", "trace", "measured")
 VE_ENGINES = ("proxy", "mujoco")
 VE_AUDITS = ("report", "charge")
 #: how a device axis maps to the MuJoCo proxy body's position: a world axis, optionally reversed
@@ -130,7 +130,8 @@ SCHEMA = {
     # the devices of a side process (pspm side, pspm teleop): None = derived (two servo periods)
     "device.watchdog": Spec("float", None, "runtime device: a force not renewed within this time is cut to zero "
                             "[s] (default: two servo periods; 0: no watchdog)", lo=0, hi=60.0),
-    "ve.T_kind": Spec("choice", "uniform", "haptic: VE update intervals T_k, 'uniform' or 'trace'",
+    "ve.T_kind": Spec("choice", "uniform", "haptic: VE update intervals T_k, 'uniform', 'trace' or (a MuJoCo VE "
+                      "in real time) 'measured': the compute time of the previous update, within [T_min, T_max]",
                       choices=VE_T_KINDS),
     "ve.T_min": Spec("float", 0.010, "haptic: shortest VE update interval [s]", gt=0),
     "ve.T_max": Spec("float", 0.050, "haptic: longest VE update interval [s]", gt=0),
@@ -377,6 +378,8 @@ def validate(raw, base_dir=None):
         if T.min() < ve["T_min"] or T.max() > ve["T_max"]:
             raise ConfigError(f"ve.T_file: intervals must lie in [ve.T_min, ve.T_max] = "
                               f"[{ve['T_min']:g}, {ve['T_max']:g}] s, got {T.min():g}..{T.max():g}")
+    if ve["T_kind"] == "measured" and ve["engine"] != "mujoco":
+        raise ConfigError("ve.T_kind: 'measured' needs ve.engine = 'mujoco' (the compute time of a scene's update)")
     if ve["engine"] == "mujoco":
         if out["mode"] != "haptic":
             raise ConfigError("ve.engine: 'mujoco' needs mode = 'haptic'")

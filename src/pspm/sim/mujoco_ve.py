@@ -261,6 +261,9 @@ def simulate(cfg):
     from pspm.sim.run import Result, axes, model_params, packet_table, phase_arrays, schedules, ve_intervals
 
     mujoco = import_mujoco()
+    if cfg["ve"]["T_kind"] == "measured":
+        raise ConfigError("ve.T_kind: 'measured' runs in real time only (pspm side slave, pspm teleop); the "
+                          "simulator draws T_k ('uniform' or 'trace') so that a run is reproducible from its seed")
     scene = load_scene(cfg)
     cfg = {**cfg, "slave": {**cfg["slave"], "mass": scene.mass.tolist() if cfg["dof"] > 1 else
                             float(scene.mass[0])}}
