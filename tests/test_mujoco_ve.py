@@ -72,6 +72,26 @@ def test_push_stable_with_pspm_and_growing_without():
     assert amp[False][-1] > 2.0 * amp[False][0]
 
 
+#: what the checker takes for the point proxy of (7): never applicable to a MuJoCo VE (README)
+NOT_APPLICABLE = ("ve-step", "ve-energy", "dmin-ve", "passivity", "passivity-w")
+
+
+@pytest.mark.parametrize("net", [(), ("network.loss=0.2", "network.duplicate=0.3")], ids=["net-default", "net-lossy"])
+@pytest.mark.parametrize("name", ["mj-wall", "mj-box", "mj-peg"])
+def test_shipped_scenes_pass_every_check_that_applies(name, net, tmp_path, checker, capsys):
+    """As tests/test_verify.py for the point proxy: the whole scene through the CLI, then the shared
+    checker with --expect-pspm --strict-controller; every check but those of (7) passes, and those
+    are the only ones the checker's haptic mode adds."""
+    out = tmp_path / "run"
+    assert run_scenario_cli(name, out, *net) == 0
+    capsys.readouterr()
+    res, _ = checker(out, "--expect-pspm", "--strict-controller")
+    status = {c["name"]: c["status"] for c in res}
+    assert set(DEVICE_CHECKS) | set(NOT_APPLICABLE) | {"pspm-on"} >= set(status)
+    bad = {n: s for n, s in status.items() if n not in NOT_APPLICABLE and s != "pass"}
+    assert not bad, bad
+
+
 @pytest.mark.parametrize("T_min,T_max", [(0.010, 0.050), (0.001, 0.100)])
 def test_device_side_passive_by_the_checker_under_random_rates(tmp_path, checker, T_min, T_max):
     out = tmp_path / "run"

@@ -14,8 +14,10 @@ DURATION = {"contact": 40.0, "contact-iir": 40.0, "takeoff": 20.0, "stabilize": 
             "contact-3dof": 20.0, "arm-2link": 20.0}
 # Sec. IV: a device against a discrete virtual environment (the checker's haptic mode)
 HAPTIC = {"haptic-contact": 20.0, "haptic-push": 15.0}
-# every shipped scenario with PSPM on (new ones are picked up, capped at 20 s)
-SHIPPED_ON = [n for n in scenario_names() if resolve(n)["pspm"]["enabled"]]
+# every shipped scenario with PSPM on (new ones are picked up, capped at 20 s); the MuJoCo VE's scenes
+# are checked in test_mujoco_ve.py by every check that applies to them (the checker's checks of (7)
+# take the VE for the point proxy: README, "A MuJoCo scene as the virtual environment")
+SHIPPED_ON = [n for n in scenario_names() if resolve(n)["pspm"]["enabled"] and resolve(n)["ve"]["engine"] == "proxy"]
 MATRIX = {n: {**DURATION, **HAPTIC}.get(n, min(20.0, resolve(n)["duration"])) for n in SHIPPED_ON}
 NETWORKS = {"net-default": (), "net-lossy": ("network.loss=0.2", "network.duplicate=0.3")}
 

@@ -138,6 +138,11 @@ def schedules(cfg, n_ticks, Ts, ve_t=None):
 
 def prepare(cfg):
     """Arguments of ``engine.run_loop`` for a resolved config (without ``log``)."""
+    if cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco":
+        from pspm.scenarios import ConfigError
+
+        raise ConfigError("ve.engine: 'mujoco' runs in pspm.sim.mujoco_ve (pspm.sim.simulate), not in the compiled "
+                          "loop of the point proxy")
     n = cfg["dof"]
     Ts = 1.0 / cfg["servo_rate"]
     n_ticks = int(round(cfg["duration"] / Ts)) + 1
