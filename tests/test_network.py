@@ -260,7 +260,7 @@ def test_iir_events_follow_the_filter_of_the_latest_packet():
     at its send tick), from the run's own logs."""
     from pspm.network import iir_alpha
 
-    res = simulate_scenario("contact-iir", "duration=25.0", "network.loss=0.2", "network.duplicate=0.2")
+    res = simulate_scenario("contact", "pspm.iir=true", "duration=20.0", "network.loss=0.2", "network.duplicate=0.2")
     cfg = res.config
     Ts, T = 1.0 / cfg["servo_rate"], cfg["network"]["period"]
     a = iir_alpha(cfg["pspm"]["iir_cutoff"], T)
@@ -287,7 +287,7 @@ def test_iir_events_follow_the_filter_of_the_latest_packet():
         z = z + a * (y_latest - z)
         assert e["y"][k, 0] == pytest.approx(z, abs=1e-12)
         y_prev = e["y"][k, 0]
-    assert on_period.sum() > 1000 and e["y"][-1, 0] != e["y"][0, 0]
+    assert on_period.sum() > 1000 and np.ptp(e["y"][:, 0]) > 0.01     # the master moved
 
 
 @pytest.mark.parametrize("text,msg", [
