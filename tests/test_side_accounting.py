@@ -95,6 +95,14 @@ def test_control_law_and_held_dissipation_from_the_logs(enc, dmin):
     else:
         assert np.all(np.abs(sv["x2"] - sv["xr2"]) <= enc) and np.any(sv["x2"] != sv["xr2"])
     np.testing.assert_array_equal(ev["k"], np.arange(1, len(ev["k"]) + 1))
+    # the servo log's energies: E as the events left it, the kinetic energy of the true velocity,
+    # and no port work on a free slave (no hand, no wall)
+    after = sv["t"] >= ev["t"][0]
+    np.testing.assert_allclose(sv["E2"][after], np.repeat(ev["E"], np.diff(np.append(tick, len(sv["t"])))),
+                               rtol=0, atol=0)
+    assert np.all(sv["E2"][~after] == cfg["slave"]["E0"])
+    np.testing.assert_allclose(sv["ke2"], 0.5 * cfg["slave"]["mass"] * sv["v2"] ** 2, rtol=1e-12, atol=1e-18)
+    assert np.all(sv["W2"] == 0.0)
     # what the side sent is what its events let overflow, no more
     rows = s.packets.sent_rows()
     assert rows["dE"].sum() == pytest.approx(ev["dEx"].sum(), abs=1e-18)
