@@ -54,7 +54,11 @@ def check_options(*, dashboard, port, host, open_browser):
 
 
 def check_mouse(cfg, *, role, dashboard, device):
-    """``operator.mode = "mouse"`` needs the dashboard and a simulated master: ValueError otherwise."""
+    """``operator.mode = "mouse"`` needs the dashboard and a simulated master, and the dashboard a
+    side loop it can link to (not a MuJoCo VE's own): ValueError otherwise."""
+    if dashboard and cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco":
+        # MujocoVESide runs its own loop, which takes no link: the page would wait for it forever
+        raise ValueError('--dashboard: not available with a MuJoCo VE (ve.engine = "mujoco") yet')
     if cfg["operator"]["mode"] != "mouse" or role != "master":
         return
     if not dashboard:

@@ -344,12 +344,12 @@ class Side:
         return d
 
     # -- network ---------------------------------------------------------------------------
-    def _drain(self, now):
-        """Receive what arrived, within ``BURST`` datagrams and ``RECV_BUDGET`` of a period; send
-        the handshake's datagrams (a hello due, a reply)."""
+    def _drain(self, now, budget=None):
+        """Receive what arrived, within ``BURST`` datagrams and ``RECV_BUDGET`` of a period (or
+        ``budget`` [s]); send the handshake's datagrams (a hello due, a reply)."""
         for data in self.transport.poll(now):
             self._sendraw(data, control=True)
-        end = self.clock() + RECV_BUDGET * self.Ts
+        end = self.clock() + (RECV_BUDGET * self.Ts if budget is None else budget)
         for i in range(BURST):
             if i and self.clock() > end:
                 self.budget_hits += 1
@@ -655,6 +655,9 @@ def side_main(args):
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     out = Path(args.out)
+    cls = Side
+    if side == 2 and cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco":   # the slave is a MuJoCo VE
+        from pspm.runtime.mujoco_side import MujocoVESide as cls
     with contextlib.ExitStack() as stack:
         # the live dashboard (--dashboard: its own process) and the side's link to it
         from pspm.dashboard.launch import for_side
@@ -665,8 +668,8 @@ def side_main(args):
             raise ConfigError(str(exc)) from None
         if dash is not None:
             stack.enter_context(dash)
-        s = stack.enter_context(Side(cfg, side, bind=bind, peer=peer, key=key, device=args.device,
-                                     insecure=insecure, realtime=rt, link=link))
+        s = stack.enter_context(cls(cfg, side, bind=bind, peer=peer, key=key, device=args.device,
+                                    insecure=insecure, realtime=rt, link=link))
         code = _side_run(s, args, out)
         if dash is not None:
             dash.notify({"message": f"run over: the run directory is {out}; the command has exited"})

@@ -138,6 +138,11 @@ def schedules(cfg, n_ticks, Ts, ve_t=None):
 
 def prepare(cfg):
     """Arguments of ``engine.run_loop`` for a resolved config (without ``log``)."""
+    if cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco":
+        from pspm.scenarios import ConfigError
+
+        raise ConfigError("ve.engine: 'mujoco' runs in pspm.sim.mujoco_ve (pspm.sim.simulate), not in the compiled "
+                          "loop of the point proxy")
     n = cfg["dof"]
     Ts = 1.0 / cfg["servo_rate"]
     n_ticks = int(round(cfg["duration"] / Ts)) + 1
@@ -187,6 +192,10 @@ def prepare(cfg):
 
 def simulate(cfg):
     """Simulate a resolved teleoperation config and return its ``Result``."""
+    if cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco":   # a MuJoCo scene as the VE: its own driver
+        from pspm.sim.mujoco_ve import simulate as simulate_mujoco
+
+        return simulate_mujoco(cfg)
     args, sch = prepare(cfg)
     out = engine.run_loop(*args, True)
     (sx, sv, sf, stau, sy, syb, sE, ske, sW, sxr, svr, evf, evx, n_ev, evsum, acct, sent_x, sent_dE, stats, sat,
