@@ -495,6 +495,7 @@ def test_loopback_refuses_a_foreign_host_or_origin(tmp_path):
     (["teleop", "teleop-demo", "--open"], "--open: only with --dashboard"),
     (["teleop", "teleop-demo", "--dashboard", "--port", "70000"], "--port: must be in 0..65535"),
     (["teleop", "teleop-demo", "--set", "operator.mode=mouse"], "operator.mode: 'mouse' needs --dashboard"),
+    (["teleop", "mj-wall", "--dashboard"], "--dashboard: not available with a MuJoCo VE"),
     (["teleop", "teleop-demo", "--set", "operator.mode=hand"], "operator.mode: must be one of 'script', 'mouse'"),
     (["run", "teleop-demo", "--set", "operator.mode=mouse"], "operator.mode: 'mouse' is for the live runtime"),
     (["side", "master", "teleop-demo", "--bind", "127.0.0.1:1", "--peer", "127.0.0.1:2", "--insecure",
