@@ -70,7 +70,8 @@ def test_replay_of_an_earlier_session_takes_nothing_over(tmp_path):
     port, peer_port = free_ports(2)
     env, key = key_env()
     out = tmp_path / "slave"
-    p = start(side_cmd("slave", port, peer_port, out, *NO_IIR, duration=6, progress=True), env,
+    # long enough for every step below on a loaded host (6 s ran out once at load average ~6)
+    p = start(side_cmd("slave", port, peer_port, out, *NO_IIR, duration=10, progress=True), env,
               tmp_path / "slave.log")
     m = Peer(peer_port, port, key, initiator=True, cfg=cfg)
     try:
@@ -181,7 +182,9 @@ def test_reflected_datagrams_are_never_taken(tmp_path):
     assert dec["role"] == reflected["hello"]
     # every reflected data datagram is refused: its sequence number seen already (the slave's
     # stream counts alike), or else it fails the tag (its own key is not its receive key)
-    assert reflected["data"] - 5 <= dec["auth"] + dec["duplicate"] <= reflected["data"], (dec, reflected)
+    # (the last ones may still be in flight, or in the socket, when the master ends: on a loaded
+    # host that is more than a few)
+    assert 0.9 * reflected["data"] - 5 <= dec["auth"] + dec["duplicate"] <= reflected["data"], (dec, reflected)
     genuine = sum(d[5] == wire.DATA for d in s.sent)
     assert 100 < dec["ok"] <= genuine and m["receiver"]["sessions_followed"] == 1
     assert np.all(ev["y"] == -0.05)                      # the slave's position only, never its own
