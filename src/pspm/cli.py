@@ -6,7 +6,10 @@ Bad input (unknown scenario or key, wrong type, out-of-range value) prints one l
 import argparse
 import json
 import math
+import os
 import sys
+import time
+from pathlib import Path
 
 
 def _cmd_list(a):
@@ -20,6 +23,11 @@ def _cmd_list(a):
 
 def _cmd_run(a):
     from pspm.runner import run_scenario
+    from pspm.scenarios import ConfigError, resolve
+
+    if resolve(a.scenario, a.set, seed=a.seed)["operator"]["mode"] == "mouse":
+        raise ConfigError("operator.mode: 'mouse' is for the live runtime (pspm teleop/side --dashboard); the "
+                          "simulator plays operator.phases ('script')")
 
     run_scenario(a.scenario, a.out, seed=a.seed, overrides=a.set, plot=not a.no_plot)
     return 0
@@ -36,6 +44,26 @@ def _cmd_bench(a):
     from pspm.bench import bench, bench_sweep
     from pspm.scenarios import ConfigError
 
+    if a.dashboard:
+        from pspm.dashboard import require
+        from pspm.dashboard.bench import dashboard_bench
+
+        if not (math.isfinite(a.seconds) and a.seconds > 0) or a.pairs < 1:
+            raise ConfigError("--seconds: must be a finite number > 0; --pairs: must be >= 1")
+        require()
+        res = dashboard_bench(seconds=a.seconds, pairs=a.pairs, realtime=a.realtime)
+        if a.json:
+            print(json.dumps(res))
+            return 0
+        print(f"servo loops of pspm teleop teleop-demo{' --realtime' if a.realtime else ''}, {a.seconds:g} s runs, "
+              f"{a.pairs} each, alternating; the page open in {res['page']} (medians)")
+        for mode in ("without", "with"):
+            q = res["summary"][mode]
+            print(f"  {mode:<7} dashboard: " + "; ".join(
+                f"{s} servo period p99 {1e3 * q[s]['servo_period_p99']:.3f} ms, deadline misses "
+                f"{q[s]['deadline_misses']:.0f} ({q[s]['misses_range'][0]}-{q[s]['misses_range'][1]})"
+                for s in ("master", "slave")))
+        return 0
     if a.lateness:
         from pspm.bench import lateness_bench
 
@@ -140,6 +168,18 @@ def _realtime_args(p):
                    help=f"with --realtime: the SCHED_FIFO priority, {lo}..{hi} (default {DEFAULT_PRIORITY})")
 
 
+def _dashboard_args(p):
+    p.add_argument("--dashboard", action="store_true",
+                   help="serve the live dashboard (a local web page: plots, the mouse operator, controls); the run "
+                   "waits for Start on the page")
+    p.add_argument("--port", type=_int_arg("--port"), default=None, metavar="P",
+                   help="with --dashboard: the page's TCP port (default 8765; 0: any free port)")
+    p.add_argument("--dashboard-host", default=None, metavar="H",
+                   help="with --dashboard: the address to bind (default 127.0.0.1); anywhere but loopback the URL "
+                   "carries a random access token, and a request without it gets 403")
+    p.add_argument("--open", action="store_true", help="with --dashboard: open the page in the web browser")
+
+
 def _duration(text):
     """--duration: a finite number of seconds > 0 (checked before anything opens)."""
     try:
@@ -203,8 +243,24 @@ def _cmd_teleop(a):
             check_priority(DEFAULT_PRIORITY if a.realtime_priority is None else a.realtime_priority)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
+    from pspm.dashboard.launch import check_options
+
+    try:
+        check_options(dashboard=a.dashboard, port=a.port, host=a.dashboard_host, open_browser=a.open)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    if a.out is None:
+        if not a.dashboard:
+            raise ConfigError("--out: required (only with --dashboard it defaults to a new runs/SCENARIO-TIME)")
+        # a person trying the page: a fresh directory each time, never one written before
+        a.out = os.path.join("runs", f"{Path(a.scenario).stem}-{time.strftime('%Y%m%d-%H%M%S')}")
+        print(f"run directory: {a.out}", flush=True)
+    dashboard = None
+    if a.dashboard:
+        dashboard = {"host": a.dashboard_host, "port": a.port, "open": a.open}
     res, pair = teleop(a.scenario, a.out, overrides=a.set, seed=a.seed, partitions=parts, plot=not a.no_plot,
-                       device=a.device, realtime=a.realtime, realtime_priority=a.realtime_priority)
+                       device=a.device, realtime=a.realtime, realtime_priority=a.realtime_priority,
+                       dashboard=dashboard)
     print(f"{res.config['name']}: {res.config['duration']:g} s in real time over UDP -> {a.out}")
     print(format_summary(pair["metrics"]))
     for d, st in pair["metrics"]["network"].items():
@@ -263,11 +319,14 @@ def _parser():
     sd.add_argument("--progress", action="store_true", help="write OUT/progress.json twice a second")
     sd.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     _realtime_args(sd)
+    _dashboard_args(sd)
+    sd.add_argument("--dashboard-link", default=None, help=argparse.SUPPRESS)   # pspm teleop's own dashboard
     sd.add_argument("--realtime-cpu", type=_int_arg("--realtime-cpu"), default=None, metavar="N",
                     help="with --realtime: the CPU to pin the loop to (default: the last one allowed)")
     tp = sub.add_parser("teleop", help="slave, relay and master on loopback in real time")
     tp.add_argument("scenario")
-    tp.add_argument("--out", required=True)
+    tp.add_argument("--out", default=None,
+                    help="output directory (required; with --dashboard default: a new runs/SCENARIO-TIME)")
     tp.add_argument("--seed", type=int, default=None)
     tp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     tp.add_argument("--partition", action="append", default=[], metavar="T0:T1",
@@ -276,6 +335,7 @@ def _parser():
     tp.add_argument("--device", default="sim", choices=("sim", "simhw"),
                     help="the two sides' device backend (see pspm side --help)")
     _realtime_args(tp)
+    _dashboard_args(tp)
     sub.add_parser("relay", help="UDP relay applying a scenario's channel model (see `pspm relay --help`)",
                    add_help=False)
     b = sub.add_parser("bench", help="real-time factor of the simulation core, costs of the transport")
@@ -285,8 +345,13 @@ def _parser():
     b.add_argument("--lateness", action="store_true",
                    help="instead: a side's tick lateness (p50, p99, max) and deadline misses without and with "
                    "--realtime")
-    b.add_argument("--seconds", type=float, default=10.0, help="seconds of each --lateness run")
-    b.add_argument("--pairs", type=int, default=2, help="--lateness runs without and with --realtime (alternating)")
+    b.add_argument("--dashboard", action="store_true",
+                   help="instead: the servo loops' period p99 and deadline misses of pspm teleop runs without and "
+                   "with the live dashboard open (in headless Chromium when installed), alternating")
+    b.add_argument("--realtime", action="store_true", help="with --dashboard: the sides with --realtime")
+    b.add_argument("--seconds", type=float, default=10.0, help="seconds of each --lateness or --dashboard run")
+    b.add_argument("--pairs", type=int, default=2, help="--lateness (--dashboard) runs without and with --realtime "
+                   "(the dashboard), alternating")
     b.add_argument("--sweep", action="store_true",
                    help="instead: a sweep of --runs runs of `contact` with random network draws, on Dask")
     b.add_argument("--runs", type=int, default=10000, help="runs of the --sweep bench")
@@ -344,11 +409,13 @@ def main(argv=None):
         print(f"pspm: error: {exc}", file=sys.stderr)
         return 2
     except ImportError as exc:       # an optional part (extra) or its native library is missing
+        from pspm.dashboard import DependencyNotInstalled as DashboardDependencyNotInstalled
         from pspm.runtime.openhaptics import DependencyNotInstalled
         from pspm.sim.mujoco_ve import MujocoNotInstalled
         from pspm.sweep.store import DependencyNotInstalled as SweepDependencyNotInstalled
 
-        if not isinstance(exc, (DependencyNotInstalled, SweepDependencyNotInstalled, MujocoNotInstalled)):
+        if not isinstance(exc, (DependencyNotInstalled, SweepDependencyNotInstalled, MujocoNotInstalled,
+                                DashboardDependencyNotInstalled)):
             raise
         print(f"pspm: error: {exc}", file=sys.stderr)
         return 2
