@@ -329,3 +329,17 @@ def test_schedule_follows_the_given_send_times():
     want = np.maximum(np.ceil((send[sch.seq] + sch.delay) / Ts - 1e-9), np.ceil(send[sch.seq] / Ts - 1e-9) + 1)
     np.testing.assert_array_equal(sch.tick, want.astype(np.int64))
     assert np.all(sch.tick * Ts > send[sch.seq] + 0.05 - Ts)
+
+
+def test_a_copy_never_arrives_on_its_send_tick():
+    """Delays shorter than a servo period (down to 0): every copy is received one tick after
+    it was sent at the earliest, whether the send times are the period's or a VE's own."""
+    from pspm.network.channel import make_schedule
+
+    Ts = 1e-3
+    spec = {"kind": "uniform", "min": 0.0, "max": 0.0008}
+    for send in (None, np.cumsum(np.random.default_rng(2).uniform(0.010, 0.050, 100))):
+        sch = make_schedule(np.random.default_rng(3), n_sent=100, period=0.005, Ts=Ts, n_ticks=10 ** 6,
+                            delay_spec=spec, loss=0.0, duplicate=0.0, send_times=send)
+        sent_at = sch.seq * 0.005 if send is None else send[sch.seq]
+        np.testing.assert_array_equal(sch.tick, np.ceil(sent_at / Ts - 1e-9).astype(np.int64) + 1)
