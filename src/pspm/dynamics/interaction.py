@@ -110,11 +110,13 @@ def phase_advance(t, ph, ph_t1, ph_kind, ph_target, ph_amp, ph_freq, t0, start, 
     """
     while ph < ph_t1.shape[0] - 1 and t >= ph_t1[ph]:
         if ph_kind[ph] == RELEASE or ph_kind[ph] == PUSH:
-            start[:] = x
+            for i in range(x.shape[0]):       # (loops: the tick loop runs without an allocator)
+                start[i] = x[i]
         else:
             hand_reference(ph_kind[ph], t0, ph_t1[ph], start, ph_target[ph], ph_amp[ph], ph_freq[ph],
                            ph_t1[ph], xh, vh)
-            start[:] = xh
+            for i in range(x.shape[0]):
+                start[i] = xh[i]
         t0 = ph_t1[ph]
         ph += 1
     return ph, t0

@@ -116,16 +116,18 @@ def plant_tick(s, model, mp, fric, B, x, v, tau, hand, Kh, Bh, xh_sub, vh_sub, p
         contact = False
         substep(model, mp[s], F0, Cd, x[s], v[s], dt, M, vm)
         if wall and w_side * (x0[a] + 0.5 * dt * vm[a] - w_x) > 0.0:
-            x[s, :] = x0
-            v[s, :] = v0
+            for i in range(n):          # (loops: the simulator's tick loop runs without an allocator)
+                x[s, i] = x0[i]
+                v[s, i] = v0[i]
             F0[a] -= w_K * (x0[a] - w_x)
             Cd[a] += w_B + 0.5 * dt * w_K
             substep(model, mp[s], F0, Cd, x[s], v[s], dt, M, vm)
             p = w_side * (x0[a] + 0.5 * dt * vm[a] - w_x)
             contact = p > 0.0 and w_K * p + w_B * w_side * vm[a] > 0.0
             if not contact:         # no consistent contact at this resolution: the free step
-                x[s, :] = x0
-                v[s, :] = v0
+                for i in range(n):
+                    x[s, i] = x0[i]
+                    v[s, i] = v0[i]
                 F0[a] += w_K * (x0[a] - w_x)
                 Cd[a] -= w_B + 0.5 * dt * w_K
                 substep(model, mp[s], F0, Cd, x[s], v[s], dt, M, vm)

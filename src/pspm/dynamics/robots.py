@@ -61,29 +61,33 @@ def kinetic_energy(model, mp, x, v, M):
     return 0.5 * s
 
 
-@njit(cache=True)
-def _inv2(M, A):
-    """A = M^-1 for a 2x2 symmetric positive definite M."""
-    det = M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
-    A[0, 0] = M[1, 1] / det
-    A[1, 1] = M[0, 0] / det
-    A[0, 1] = -M[0, 1] / det
-    A[1, 0] = -M[1, 0] / det
+@njit(cache=True, inline="always")
+def _arm_mass(mp, q2):
+    """The arm's M(x) (it depends on q2 only) as scalars (M00, M01, M10, M11), as ``mass_matrix``."""
+    m1, m2, l1, lc1, lc2, I1, I2 = mp[0], mp[1], mp[2], mp[4], mp[5], mp[6], mp[7]
+    c2 = np.cos(q2)
+    M01 = m2 * (lc2 * lc2 + l1 * lc2 * c2) + I2
+    return m1 * lc1 * lc1 + I1 + m2 * (l1 * l1 + lc2 * lc2 + 2.0 * l1 * lc2 * c2) + I2, M01, M01, m2 * lc2 * lc2 + I2
 
 
-@njit(cache=True)
-def _arm_dA(mp, q2, A, out):
-    """out = dA/dq2 = -A (dM/dq2) A for the arm (A = M^-1 at q2)."""
+@njit(cache=True, inline="always")
+def _inv2(M00, M01, M10, M11):
+    """A = M^-1 for a 2x2 symmetric positive definite M, as scalars (A00, A01, A10, A11)."""
+    det = M00 * M11 - M01 * M10
+    return M11 / det, -M01 / det, -M10 / det, M00 / det
+
+
+@njit(cache=True, inline="always")
+def _arm_dA(mp, q2, A00, A01, A10, A11):
+    """dA/dq2 = -A (dM/dq2) A for the arm (A = M^-1 at q2), as scalars."""
     h = mp[1] * mp[2] * mp[5] * np.sin(q2)
     d00, d01 = -2.0 * h, -h                  # dM/dq2 (dM11/dq2 = 0)
-    t00 = d00 * A[0, 0] + d01 * A[1, 0]
-    t01 = d00 * A[0, 1] + d01 * A[1, 1]
-    t10 = d01 * A[0, 0]
-    t11 = d01 * A[0, 1]
-    out[0, 0] = -(A[0, 0] * t00 + A[0, 1] * t10)
-    out[0, 1] = -(A[0, 0] * t01 + A[0, 1] * t11)
-    out[1, 0] = -(A[1, 0] * t00 + A[1, 1] * t10)
-    out[1, 1] = -(A[1, 0] * t01 + A[1, 1] * t11)
+    t00 = d00 * A00 + d01 * A10
+    t01 = d00 * A01 + d01 * A11
+    t10 = d01 * A00
+    t11 = d01 * A01
+    return (-(A00 * t00 + A01 * t10), -(A00 * t01 + A01 * t11), -(A10 * t00 + A11 * t10),
+            -(A10 * t01 + A11 * t11))
 
 
 #: fixed-point iterations of the arm's implicit step (it converges in 3-6 at the usual steps)
@@ -108,6 +112,7 @@ def substep(model, mp, F0, Cd, x, v, dt, M, vm):
 
     to round-off, for any dt: every joule the robot gains is work of a force on it, which is what
     makes the port work W = int f.v dt exact.  ``vm`` (n,) is filled; ``M`` is scratch (n, n).
+    Nothing is allocated (the simulator's tick loop runs without numba's allocator).
     """
     n = x.shape[0]
     if model == 0:
@@ -119,31 +124,28 @@ def substep(model, mp, F0, Cd, x, v, dt, M, vm):
             v[i] = 2.0 * vmi - v[i]
         return
     # arm2: discrete gradient in (q, p); M depends on q2 only
-    A0 = np.empty((2, 2)); A1 = np.empty((2, 2)); dA = np.empty((2, 2))
-    mass_matrix(model, mp, x, M)
-    p0 = M[0, 0] * v[0] + M[0, 1] * v[1]
-    p1_ = M[1, 0] * v[0] + M[1, 1] * v[1]
-    _inv2(M, A0)
+    M00, M01, M10, M11 = _arm_mass(mp, x[1])
+    p0 = M00 * v[0] + M01 * v[1]
+    p1_ = M10 * v[0] + M11 * v[1]
+    A00, A01, A10, A11 = _inv2(M00, M01, M10, M11)
     q0a, q0b = x[0], x[1]
     qa, qb = q0a + dt * v[0], q0b + dt * v[1]     # explicit first guess
     pa, pb = p0, p1_
-    q1 = np.empty(2)
     vma, vmb = v[0], v[1]
     for _ in range(ARM_ITERATIONS):
-        q1[0], q1[1] = qa, qb
-        mass_matrix(model, mp, q1, M)
-        _inv2(M, A1)
-        b00 = 0.5 * (A0[0, 0] + A1[0, 0]); b01 = 0.5 * (A0[0, 1] + A1[0, 1])
-        b10 = 0.5 * (A0[1, 0] + A1[1, 0]); b11 = 0.5 * (A0[1, 1] + A1[1, 1])
+        M00, M01, M10, M11 = _arm_mass(mp, qb)
+        C00, C01, C10, C11 = _inv2(M00, M01, M10, M11)                # A at the step's end
+        b00 = 0.5 * (A00 + C00); b01 = 0.5 * (A01 + C01)
+        b10 = 0.5 * (A10 + C10); b11 = 0.5 * (A11 + C11)
         d = qb - q0b
         if abs(d) > 1e-9 * (1.0 + abs(q0b)):
-            e00 = A1[0, 0] - A0[0, 0]; e01 = A1[0, 1] - A0[0, 1]; e11 = A1[1, 1] - A0[1, 1]
+            e00 = C00 - A00; e01 = C01 - A01; e11 = C11 - A11
             g = 0.25 * ((pa * (e00 * pa + e01 * pb) + pb * (e01 * pa + e11 * pb))
                         + (p0 * (e00 * p0 + e01 * p1_) + p1_ * (e01 * p0 + e11 * p1_))) / d
         else:
-            _arm_dA(mp, 0.5 * (q0b + qb), A0, dA)
+            D00, D01, D10, D11 = _arm_dA(mp, 0.5 * (q0b + qb), A00, A01, A10, A11)
             ma, mb = 0.5 * (p0 + pa), 0.5 * (p1_ + pb)
-            g = 0.5 * (ma * (dA[0, 0] * ma + dA[0, 1] * mb) + mb * (dA[1, 0] * ma + dA[1, 1] * mb))
+            g = 0.5 * (ma * (D00 * ma + D01 * mb) + mb * (D10 * ma + D11 * mb))
         # (I + dt/2 Cd Abar) p1 = p + dt (F0 - g) - dt/2 Cd Abar p   (g acts on q2 only)
         h = 0.5 * dt
         r00 = 1.0 + h * Cd[0] * b00; r01 = h * Cd[0] * b01
@@ -164,8 +166,8 @@ def substep(model, mp, F0, Cd, x, v, dt, M, vm):
         if done:
             break
     x[0], x[1] = qa, qb
-    mass_matrix(model, mp, x, M)
-    _inv2(M, A1)
-    v[0] = A1[0, 0] * pa + A1[0, 1] * pb
-    v[1] = A1[1, 0] * pa + A1[1, 1] * pb
+    M00, M01, M10, M11 = _arm_mass(mp, x[1])
+    C00, C01, C10, C11 = _inv2(M00, M01, M10, M11)
+    v[0] = C00 * pa + C01 * pb
+    v[1] = C10 * pa + C11 * pb
     vm[0], vm[1] = vma, vmb

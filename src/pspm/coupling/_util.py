@@ -1,0 +1,25 @@
+"""Small compiled helpers of the coupling methods.
+
+The hooks take whole records (``Model``, ``State``).  A numba function holds a reference to
+every array of every record it is given, an atomic increment and decrement each, per call or
+per inlined use, which LLVM removes only in simple control flow: with a few hooks per tick and
+records of tens of arrays, counting references took 70 % of the loop's time.  So the hooks are
+inlined (``hook``) into the simulator's tick loop, which is compiled without the
+reference-counting runtime (``engine._ticks``: it only uses arrays allocated before it starts).
+A hook therefore never allocates nor returns an array, copies with ``copy`` (a slice assignment
+allocates a temporary) and compiles with ``error_model="numpy"`` (``/`` cannot raise).  What
+allocates (``make_state``) or runs rarely (an event) is a plain compiled function (``rare``).
+"""
+from numba import njit
+
+#: the decorator of the per-tick hooks of a coupling method (no allocation, no array returned)
+hook = njit(cache=True, error_model="numpy", inline="always")
+#: a plain compiled function, for what allocates or runs rarely
+rare = njit(cache=True, error_model="numpy")
+
+
+@njit(cache=True, inline="always")
+def copy(dst, src):
+    """dst[i] = src[i] for the n entries of two (n,) arrays."""
+    for i in range(dst.shape[0]):
+        dst[i] = src[i]
