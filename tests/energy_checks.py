@@ -143,3 +143,85 @@ def reading_allowance(res):
         c = np.abs(tau + K * (sv["xr"][s] - sv["ybar"][s]))
         out += float(((dtau + c) * eps).sum(axis=1).max()) + 0.5 * float((K * eps * eps).sum())
     return out
+
+
+# -- every coupling method (pspm compare): the storages S1, S2 and the network ledger Nin, Nout ----------
+def method_of(res):
+    return res.method if res.method is not None else ("pspm" if res.config["pspm"]["enabled"] else "pd")
+
+
+def delivered(res, s):
+    """sum_j tau_j . dx_j up to each row [J]: work of the force applied (saturated) on robot s,
+    on the true positions."""
+    x, tau = res.servo["x"][s], applied_force(res, s)
+    return np.concatenate([[0.0], np.cumsum((tau[:-1] * np.diff(x, axis=0)).sum(axis=1))])
+
+
+def storage_series(res, s):
+    """G_s(t) = sum_j tau_j . dx_j + S_s(t) - (Nin_s(t) - Nout_s(t)) [J]: the controller of side s
+    seen from its robot and its network port (it may not grow: passive)."""
+    sv = res.servo
+    return delivered(res, s) + sv["S"][s] - (sv["Nin"][s] - sv["Nout"][s])
+
+
+def storage_excess(res, s, *, windowed=True):
+    """max_t G_s(t) - G_s(0), or over every window [t1, t2] (the methods that book every tick)."""
+    G = storage_series(res, s)
+    if not windowed:
+        return float(np.max(G - G[0]))
+    return float(np.max(G - np.minimum.accumulate(G)))
+
+
+def lost_energy(res):
+    """Energy of the packets the channel lost, by each row [J] (per-packet methods only: pspm,
+    pd, tank; TDPA and wave send cumulative numbers that the next packet carries)."""
+    if method_of(res) not in ("pspm", "pd", "tank"):
+        return np.zeros(len(res.t))
+    pk = res.packets
+    lost = pk["arrivals"] <= 0
+    tl, el = pk["t_send"][lost], pk["dE"][lost]
+    o = np.argsort(tl)
+    cum = np.concatenate([[0.0], np.cumsum(el[o])])
+    return cum[np.searchsorted(tl[o], res.t + 0.25 / res.config["servo_rate"], side="right")]
+
+
+def method_closed_loop_excess(res, *, windowed=False):
+    """max over t (or windows) of V(t) - V(0) - W(t), V = kinetic + S1 + S2 + the energy in flight
+    (handed to the network, not credited, not lost) [J]."""
+    sv = res.servo
+    F = (sv["Nout"] - sv["Nin"]).sum(axis=0) - lost_energy(res)
+    V = sv["ke"].sum(axis=0) + sv["S"].sum(axis=0) + F
+    G = V - sv["W"].sum(axis=0)
+    if not windowed:
+        return float(np.max(G - G[0]))
+    return float(np.max(G - np.minimum.accumulate(G)))
+
+
+def credited_beyond_sent(res):
+    """max over rows and sides of Nin_s(t) - (what the other side's packets that arrived by t
+    carried) [J] (<= 0: never credited energy the peer did not send).  Cumulative schemes (TDPA,
+    wave) carry a running total: a packet makes available all the energy up to its own."""
+    pk, cumulative = res.packets, method_of(res) in ("tdpa", "wave")
+    worst = -np.inf
+    for s in range(2):
+        mine = pk["side"] == (2 - s)                        # packets sent by the other side
+        ta, dE = pk["t_arrival"][mine], pk["dE"][mine]
+        arrived = np.isfinite(ta)
+        if cumulative:
+            carried = np.cumsum(dE)                         # the running total each packet carries
+            o = np.argsort(ta[arrived])
+            avail_t, avail = ta[arrived][o], np.maximum.accumulate(carried[arrived][o])
+        else:
+            o = np.argsort(ta[arrived])
+            avail_t, avail = ta[arrived][o], np.cumsum(dE[arrived][o])
+        idx = np.searchsorted(avail_t, res.t + 1e-9, side="right")
+        have = np.where(idx > 0, avail[np.maximum(idx - 1, 0)] if len(avail) else 0.0, 0.0)
+        worst = max(worst, float(np.max(res.servo["Nin"][s] - have)))
+    return worst
+
+
+def method_tolerance(res):
+    """Round-off allowance [J]: 1e-9 of the largest stored energy, at least 1e-12."""
+    sv = res.servo
+    V = sv["ke"].sum(axis=0) + np.abs(sv["S"]).sum(axis=0) + np.abs(sv["Nout"]).sum(axis=0)
+    return 1e-12 + 1e-9 * float(np.max(V))

@@ -1,4 +1,4 @@
-"""Command line: ``pspm list | run | reproduce | bench | sweep | side | relay | teleop | keygen``.
+"""Command line: ``pspm list | run | compare | reproduce | bench | sweep | side | relay | teleop | keygen``.
 
 Bad input (unknown scenario or key, wrong type, out-of-range value) prints one line
 ``pspm: error: ...`` and exits with 2 before anything is written.
@@ -22,6 +22,17 @@ def _cmd_run(a):
     from pspm.runner import run_scenario
 
     run_scenario(a.scenario, a.out, seed=a.seed, overrides=a.set, plot=not a.no_plot)
+    return 0
+
+
+def _cmd_compare(a):
+    from pspm.compare import compare, parse_methods, table_markdown
+
+    methods = parse_methods(a.methods)
+    rows, _ = compare(a.scenario, a.out, methods=methods, seed=a.seed, overrides=a.set, plot=not a.no_plot,
+                      repeat=a.repeat)
+    print(table_markdown(rows))
+    print(f"-> {a.out}/compare.md, compare.csv" + ("" if a.no_plot else ", compare.png"))
     return 0
 
 
@@ -168,6 +179,17 @@ def _parser():
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key with a TOML value, e.g. network.delay.max=1.5")
     r.add_argument("--no-plot", action="store_true", help="do not write figure.png")
+    c = sub.add_parser("compare", help="one scenario with several coupling methods on identical traces: "
+                       "DIR/METHOD/, compare.csv, compare.md, compare.png")
+    c.add_argument("scenario", help="scenario name (see `pspm list`) or path to a TOML file (teleoperation)")
+    c.add_argument("--methods", default="pspm,pd,tdpa,wave,tank",
+                   help="comma-separated coupling methods (pspm, pd, tdpa, wave, tank; default all)")
+    c.add_argument("--out", required=True, help="output directory")
+    c.add_argument("--seed", type=int, default=None, help="seed of the network's randomness (every method)")
+    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key (a method's own key, e.g. tdpa.reflection=true, goes to it alone)")
+    c.add_argument("--repeat", type=int, default=3, help="timed runs of each method's core (best is reported)")
+    c.add_argument("--no-plot", action="store_true", help="do not write compare.png")
     q = sub.add_parser("reproduce", help="run every Section III and IV scenario and write report.md")
     q.add_argument("--out", required=True, help="output directory")
     q.add_argument("--seed", type=int, default=None, help="seed for every scenario")
@@ -248,8 +270,8 @@ def main(argv=None):
         a.cmd = "sweep-plot"
     else:
         a = _parser().parse_args(argv)
-    cmds = {"list": _cmd_list, "run": _cmd_run, "reproduce": _cmd_reproduce, "bench": _cmd_bench,
-            "side": _cmd_side, "teleop": _cmd_teleop, "keygen": _cmd_keygen, "sweep": _cmd_sweep,
+    cmds = {"list": _cmd_list, "run": _cmd_run, "compare": _cmd_compare, "reproduce": _cmd_reproduce,
+            "bench": _cmd_bench, "side": _cmd_side, "teleop": _cmd_teleop, "keygen": _cmd_keygen, "sweep": _cmd_sweep,
             "sweep-plot": _cmd_sweep_plot}
     try:
         return cmds[a.cmd](a)

@@ -56,6 +56,13 @@ METHODS = {
                    "pspm", overrides=(("pspm.enabled", True),)),
     "pd": Method("pd", "plain delayed spring-damper coupling (2) on the raw set-positions", "pspm",
                  overrides=(("pspm.enabled", False),)),
+    "tdpa": Method("tdpa", "time-domain passivity: observers of the channel's energy, series variable dampers on "
+                   "the set-positions (Ryu, Artigas & Preusche 2010; reflection: Panzirsch et al. 2019)", "tdpa",
+                   table="tdpa", log="tdpa.csv"),
+    "wave": Method("wave", "wave variables with wave integrals and an energy-bounded reconstruction "
+                   "(Niemeyer & Slotine 2004)", "wave", table="wave", log="wave.csv"),
+    "tank": Method("tank", "two-layer approach: PD transparency layer, energy tanks exchanging energy "
+                   "(Franken, Stramigioli et al. 2011)", "tank", table="tank", log="tank.csv"),
 }
 
 

@@ -10,7 +10,14 @@ A hook therefore never allocates nor returns an array, copies with ``copy`` (a s
 allocates a temporary) and compiles with ``error_model="numpy"`` (``/`` cannot raise).  What
 allocates (``make_state``) or runs rarely (an event) is a plain compiled function (``rare``).
 """
+import warnings
+
 from numba import njit
+from numba.core.errors import NumbaIRAssumptionWarning
+
+# numba's pedantic SSA check flags a variable assigned in both branches of an inlined hook (e.g.
+# ``e = 0.0; if ...: e = ...``): a note for numba's developers, not a problem of the code
+warnings.filterwarnings("ignore", category=NumbaIRAssumptionWarning)
 
 #: the decorator of the per-tick hooks of a coupling method (no allocation, no array returned)
 hook = njit(cache=True, error_model="numpy", inline="always")

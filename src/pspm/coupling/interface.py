@@ -10,9 +10,12 @@ no switch at run time and no state of the other methods.  ``MODULES`` is the reg
 from numba.extending import overload
 
 from pspm.coupling import pspm as m_pspm
+from pspm.coupling import tank as m_tank
+from pspm.coupling import tdpa as m_tdpa
+from pspm.coupling import wave as m_wave
 
 #: a method's ``Params`` class -> its module (``pd`` is the PSPM module with ``enabled`` False)
-MODULES = {m.Params: m for m in (m_pspm,)}
+MODULES = {m.Params: m for m in (m_pspm, m_tdpa, m_wave, m_tank)}
 
 
 def _mod(P):

@@ -111,7 +111,24 @@ SCHEMA = {
     "ve.T_min": Spec("float", 0.010, "haptic: shortest VE update interval [s]", gt=0),
     "ve.T_max": Spec("float", 0.050, "haptic: longest VE update interval [s]", gt=0),
     "ve.T_file": Spec("str", "", "haptic: trace of VE update intervals [s], one per line, cyclic"),
+    # the other coupling methods of `pspm compare` (each table only with its method)
+    "tdpa.reflection": Spec("bool", False, "tdpa: keep energy a port puts in for reflection at that port "
+                            "(Panzirsch et al. 2019) before transmitting the rest"),
+    "tdpa.reserve": Spec("float", 0.03, "tdpa: size of the reflection reserve [J]", gt=0, hi=1.0e3),
+    "wave.b": Spec("float", 10.0, "wave: wave impedance b [N s/m]", gt=0, hi=1.0e6),
+    "tank.H_max": Spec("float", 0.03, "tank: tank capacity, energy above it is dissipated [J]", gt=0, hi=1.0e3),
+    "tank.H_min": Spec("float", 1.0e-3, "tank: level the passivity layer keeps after a tick's predicted "
+                       "outflow [J]", lo=0, hi=1.0e3),
+    "tank.H_d": Spec("float", 0.015, "tank: level above which a side shares its tank [J]", lo=0, hi=1.0e3),
+    "tank.share": Spec("float", 0.1, "tank: fraction of the energy above tank.H_d sent with each packet",
+                       gt=0, hi=1),
 }
+
+#: config tables of one coupling method each (``pspm.coupling.METHODS``): a run of another
+#: method may not set them, and its resolved config does not hold them
+METHOD_TABLES = {"tdpa": "tdpa", "wave": "wave", "tank": "tank"}
+#: the methods a haptic-mode run can use (the VE proxy of Sec. IV is PSPM's)
+HAPTIC_METHODS = ("pspm", "pd")
 
 PHASE_KEYS = {"until", "kind", "target", "amp", "freq", "force"}
 
@@ -266,8 +283,11 @@ def defaults():
     return cfg
 
 
-def validate(raw, base_dir=None):
-    """Check a merged config (defaults + scenario + overrides) and return the resolved one."""
+def validate(raw, base_dir=None, method=None):
+    """Check a merged config (defaults + scenario + overrides) and return the resolved one.
+
+    ``method``: the coupling method that will run it (``pspm.coupling.METHODS``; None: pspm or
+    pd by ``pspm.enabled``); the resolved config keeps only that method's own table."""
     flat = _flatten(raw)
     for key in flat:
         if key not in SCHEMA:
@@ -311,6 +331,18 @@ def validate(raw, base_dir=None):
         net["delay"]["file"] = _trace_file("network.delay.file", net["delay"]["file"], base_dir,
                                            "network.delay.kind = 'trace'")
         _read("network.delay.file", net["delay"]["file"])
+    for table, owner in METHOD_TABLES.items():
+        if owner != method:
+            del out[table]
+    if method is not None and out["mode"] == "haptic" and method not in HAPTIC_METHODS:
+        raise ConfigError(f"mode: 'haptic' runs with the methods {', '.join(HAPTIC_METHODS)} only (the virtual "
+                          f"proxy of Sec. IV is PSPM's), got method {method!r}")
+    if method == "tank":
+        t = out["tank"]
+        if t["H_min"] >= t["H_max"]:
+            raise ConfigError(f"tank.H_min: must be < tank.H_max ({t['H_max']:g} J), got {t['H_min']:g}")
+        if t["H_d"] > t["H_max"]:
+            raise ConfigError(f"tank.H_d: must be <= tank.H_max ({t['H_max']:g} J), got {t['H_d']:g}")
     ve = out["ve"]
     if ve["T_max"] < ve["T_min"]:
         raise ConfigError(f"ve.T_max: must be >= ve.T_min ({ve['T_min']:g} s), got {ve['T_max']:g}")
@@ -355,13 +387,18 @@ def _merge(dst, src, given=None, prefix=""):
             given.add(f"{prefix}{k}")
 
 
-def resolve(name_or_path, overrides=(), seed=None):
+def resolve(name_or_path, overrides=(), seed=None, method=None):
     """Resolve a scenario by name or path with ``KEY=VALUE`` overrides (and an optional seed).
+
+    ``method``: the coupling method that will run it (a name of ``pspm.coupling.METHODS``; None:
+    a plain run, pspm or pd by ``pspm.enabled``).  A key of another method's table (``tdpa.*``,
+    ``wave.*``, ``tank.*``) is an error.
 
     Returns
     -------
     dict
-        The fully resolved, validated config (nested keys as in ``SCHEMA``).
+        The fully resolved, validated config (nested keys as in ``SCHEMA``; of the method
+        tables only ``method``'s).
     """
     path = scenario_path(name_or_path)
     try:
@@ -387,7 +424,12 @@ def resolve(name_or_path, overrides=(), seed=None):
         raw["name"] = path.stem
     # mass given explicitly for an arm is an error; the default is dropped silently
     raw_given = {s: f"{s}.mass" in given for s in ("master", "slave")}
-    cfg = validate(raw, base_dir=path.parent)
+    for key in sorted(given):
+        table = key.split(".", 1)[0]
+        if table in METHOD_TABLES and METHOD_TABLES[table] != method:
+            raise ConfigError(f"{key}: a key of method {METHOD_TABLES[table]!r}, but the method run is "
+                              f"{method or 'pspm'!r}")
+    cfg = validate(raw, base_dir=path.parent, method=method)
     for s in ("master", "slave"):
         if raw_given[s] and cfg[s]["model"] == "arm2":
             raise ConfigError(f"{s}.mass: not used by model 'arm2' (set {s}.link_mass)")

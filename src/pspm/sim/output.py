@@ -1,6 +1,11 @@
 """The run-directory contract: summary.json, servo.csv, events.csv, packets.csv, ve.csv in haptic mode (and
 figure.png, written by the plotting module).  Files are written under a temporary name and renamed into place, so a
-reader never sees a half-written file."""
+reader never sees a half-written file.
+
+A run of a named coupling method (``pspm compare``: ``Result.method`` set) adds ``"method"`` to summary.json and
+the servo columns ``S{s}`` (the controller's storage [J]), ``Nin{s}``, ``Nout{s}`` (energy credited from and handed
+to the network, cumulative [J]); events.csv is PSPM's (pspm, pd), and the other methods write their own log
+(``tdpa.csv``, ``wave.csv``, ``tank.csv``).  A plain ``pspm run`` writes exactly what it always did."""
 import json
 import os
 from pathlib import Path
@@ -46,7 +51,23 @@ def servo_table(res):
             for c in ("xr", "vr"):
                 cols += axis_names(f"{c}{s + 1}", n)
                 data.append(res.servo[c][s])
+    if res.method is not None:          # after the usual columns: a plain run's are a prefix
+        for s in range(2):
+            for c in METHOD_SERVO:
+                cols.append(f"{c}{s + 1}")
+                data.append(res.servo[c][s][:, None])
     return cols, np.hstack(data)
+
+
+#: servo columns of a run of a named method: storage S [J], energy credited / handed to the network [J]
+METHOD_SERVO = ("S", "Nin", "Nout")
+
+
+def method_log_table(res):
+    """(header, (m, c) array) of a method's own log (``Result.method_log["table"]``)."""
+    tab = res.method_log["table"]
+    cols = list(tab)
+    return cols, np.column_stack([np.asarray(tab[c], float) for c in cols]) if cols else np.zeros((0, 0))
 
 
 def packets_table(pk):
@@ -90,7 +111,7 @@ def ve_table(res):
 
 def write_csv(path, cols, tab):
     tmp = path.with_name(path.name + ".tmp")
-    fmt = [("%d" if c in ("side", "k", "seq", "arrivals") else
+    fmt = [("%d" if c in ("side", "k", "seq", "arrivals", "events") else
             ("%.17g" if c in ("t", "T", "t_send", "t_arrival") else FMT)) for c in cols]
     np.savetxt(tmp, tab, fmt=fmt, delimiter=",", header=",".join(cols), comments="")
     os.replace(tmp, path)
@@ -112,16 +133,26 @@ def _jsonable(o):
 
 
 def write_run(res, outdir, metrics):
-    """Write summary.json, servo.csv and events.csv of a run into ``outdir`` (created)."""
+    """Write summary.json, servo.csv, events.csv (or the method's own log) and packets.csv of a
+    run into ``outdir`` (created)."""
+    from pspm.coupling import METHODS
+
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
     write_csv(out / "servo.csv", *servo_table(res))
-    write_csv(out / "events.csv", *events_table(res))
+    m = METHODS[res.method] if res.method is not None else None
+    if m is None or m.log is None:
+        write_csv(out / "events.csv", *events_table(res))
+    else:
+        write_csv(out / m.log, *method_log_table(res))
     if res.packets is not None:
         write_csv(out / "packets.csv", *packets_table(res.packets))
     if res.ve is not None:
         write_csv(out / "ve.csv", *ve_table(res))
-    write_json(out / "summary.json", {"scenario": res.config["name"], "config": res.config, "metrics": metrics})
+    head = {"scenario": res.config["name"]}
+    if res.method is not None:
+        head["method"] = res.method
+    write_json(out / "summary.json", {**head, "config": res.config, "metrics": metrics})
 
 
 def read_csv(path):

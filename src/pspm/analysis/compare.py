@@ -1,0 +1,186 @@
+"""Metrics that compare coupling methods on one run each (``pspm compare``): the same numbers,
+computed the same way, from what every method logs (servo ``x, f, tau, S, Nin, Nout, W``).
+
+All in SI units.  ``COLUMNS`` is the table of ``compare.csv`` / ``compare.md``: name, unit, what.
+"""
+import math
+
+import numpy as np
+
+from pspm.analysis.metrics import _phase_windows, coordination, energy_in_flight
+
+#: (column, unit, meaning) of the comparison table
+COLUMNS = (
+    ("method", "", "coupling method"),
+    ("passivity_margin", "J", "min over t of V(0) + W(t) - V(t), V = kinetic + controller storages S1 + S2 + energy "
+     "in flight, W the exact port work (>= 0: the closed loop passive)"),
+    ("controller_excess", "J", "max over t of sum_s sum_j tau_s,j . dx_s,j + S1 + S2 - S(0), tau the force applied "
+     "(<= 0: the controllers never generated energy)"),
+    ("debt_max", "J", "largest energy a controller gave without holding it (booked, paid first)"),
+    ("tracking_rms", "m", "RMS of |x1 - x2| in free motion (the slave off the wall)"),
+    ("tracking_max", "m", "max of |x1 - x2| in free motion"),
+    ("force_error_rms", "N", "RMS of |f1 + (K1/K2) f2| in steady contact (both still, operator grasping)"),
+    ("coordination", "m", "largest |x1 - x2| at the end of a release (after the first grasp)"),
+    ("settling_time", "s", "from the start of the final release until both stay within 1 mm of their final "
+     "positions (None: not settled 1 s before the end)"),
+    ("tail_peak_to_peak", "m", "largest peak-to-peak of x1, x2 over the last 2 s"),
+    ("chatter_rms", "N", "RMS above 10 Hz of the force the master's actuator applies (what the hand feels through "
+     "the device; the hand's force f1 itself is dominated by the operator's own scripted motion)"),
+    ("mechanism_energy", "J", "how hard the passivity mechanism worked: the energy it withheld or dissipated, summed "
+     "over its actions (PSPM: the jump energy (3) its modulation did not apply, event by event, and the overflow it "
+     "discarded; TDPA: what its series dampers absorbed; wave: what its reconstruction held back; tank: the "
+     "predicted outflow its force scaling withheld and the overflow above H_max)"),
+    ("cost_per_tick_us", "us", "core time per servo tick (both sides), best of the timed runs"),
+)
+
+#: per-packet schemes lose a lost packet's energy (PSPM, pd, tank); TDPA and wave send cumulative
+#: numbers, which the next packet carries
+PER_PACKET = ("pspm", "pd", "tank")
+
+
+def _K(cfg, side):
+    return np.broadcast_to(np.asarray(cfg[side]["K"], float), (cfg["dof"],))
+
+
+def method_name(res):
+    if res.method is not None:
+        return res.method
+    return "pspm" if res.config["pspm"]["enabled"] else "pd"
+
+
+def in_flight(res):
+    """Energy in the channel F(t) [J] on the servo ticks: handed to the network and not yet
+    credited by the other side, less what lost packets carried (per-packet schemes)."""
+    name = method_name(res)
+    if name in ("pspm", "pd"):
+        return energy_in_flight(res)
+    sv = res.servo
+    F = (sv["Nout"] - sv["Nin"]).sum(axis=0)
+    if name in PER_PACKET and res.packets is not None:
+        pk = res.packets
+        lost = pk["arrivals"] <= 0
+        tl, el = pk["t_send"][lost], pk["dE"][lost]
+        o = np.argsort(tl)
+        cum = np.concatenate([[0.0], np.cumsum(el[o])])
+        F = F - cum[np.searchsorted(tl[o], res.t + 0.25 / res.config["servo_rate"], side="right")]
+    return F
+
+
+def applied_force(res, s):
+    lim = res.config[("master", "slave")[s]]["force_limit"]
+    return np.clip(res.servo["tau"][s], -lim, lim)
+
+
+def delivered_work(res, s):
+    """sum_j tau_j . dx_j up to each tick [J]: the work the held, saturated force did on robot s
+    (true positions)."""
+    x, tau = res.servo["x"][s], applied_force(res, s)
+    return np.concatenate([[0.0], np.cumsum((tau[:-1] * np.diff(x, axis=0)).sum(axis=1))])
+
+
+def passivity(res):
+    """(V, W): stored energy and port work [J] per tick (see ``COLUMNS``)."""
+    sv = res.servo
+    V = sv["ke"].sum(axis=0) + sv["S"].sum(axis=0) + in_flight(res)
+    return V, sv["W"].sum(axis=0)
+
+
+def controller_excess_series(res):
+    """sum_s sum_j tau_s,j . dx_s,j + S1(t) + S2(t) - S(0) [J] per tick."""
+    S = res.servo["S"].sum(axis=0)
+    return delivered_work(res, 0) + delivered_work(res, 1) + S - S[0]
+
+
+def free_motion(res):
+    """Ticks of free motion: the slave touches nothing (its external force is 0)."""
+    return np.all(res.servo["f"][1] == 0.0, axis=1)
+
+
+def steady_contact(res, *, v_tol=1e-3):
+    """Ticks of steady contact: both still, the operator grasping, the slave pressing (|f2| > 0.05 N)."""
+    cfg, sv = res.config, res.servo
+    if not cfg["slave"]["wall"]["enabled"]:
+        return np.zeros(len(res.t), bool)
+    a = cfg["slave"]["wall"]["axis"]
+    still = (np.abs(sv["v"][0]).max(axis=1) < v_tol) & (np.abs(sv["v"][1]).max(axis=1) < v_tol)
+    grasp = np.zeros(len(res.t), bool)
+    t0 = 0.0
+    for p in cfg["operator"]["phases"]:
+        if p["kind"] != "release":
+            grasp |= (res.t >= t0) & (res.t < p["until"])
+        t0 = p["until"]
+    return still & grasp & (np.abs(sv["f"][1][:, a]) > 0.05)
+
+
+def settling_time(res, *, band=1e-3, hold=1.0):
+    """Seconds from the start of the final release until every axis of both sides stays within
+    ``band`` [m] of its final position; None if there is no final release or it did not settle
+    ``hold`` [s] before the end."""
+    rel = _phase_windows(res.config, "release")
+    if not rel or rel[-1][1] < res.t[-1] - 1e-9:
+        return None
+    t0 = rel[-1][0]
+    x = res.servo["x"]
+    if not np.all(np.isfinite(x)):
+        return None
+    far = (np.abs(x - x[:, -1:, :]) > band).any(axis=(0, 2))
+    idx = np.flatnonzero(far)
+    ts = res.t[0] if len(idx) == 0 else res.t[min(idx[-1] + 1, len(res.t) - 1)]
+    if ts > res.t[-1] - hold:
+        return None
+    return float(max(0.0, ts - t0))
+
+
+def chatter(f, Ts, *, f_cut=10.0):
+    """RMS [N] of the components of f (N,) above f_cut [Hz] (the spectrum of the mean-free signal)."""
+    f = np.asarray(f, float) - np.mean(f)
+    F = np.fft.rfft(f)
+    freq = np.fft.rfftfreq(len(f), Ts)
+    F[freq < f_cut] = 0.0
+    return float(np.sqrt(np.mean(np.fft.irfft(F, len(f)) ** 2)))
+
+
+def mechanism_energy(res):
+    """Energy [J] the method's passivity mechanism withheld or dissipated (see ``COLUMNS``)."""
+    name = method_name(res)
+    if name == "pd":
+        return 0.0
+    if name == "pspm":
+        total = 0.0
+        for e in res.events:
+            total += float(np.sum(np.maximum(e["dP_raw"] - e["dP"], 0.0)) + np.sum(e["dEd"]))
+        return total
+    tot = res.method_log["totals"]
+    return float(np.sum(tot["withheld"]) + np.sum(tot.get("overflow", 0.0)))
+
+
+def compare_metrics(res, *, cost_per_tick_us=None):
+    """The row of the comparison table for one run (``COLUMNS``), JSON-ready (None: undefined)."""
+    cfg = res.config
+    V, W = passivity(res)
+    d = np.linalg.norm(res.servo["x"][0] - res.servo["x"][1], axis=1)
+    free = free_motion(res)
+    contact = steady_contact(res)
+    a = cfg["slave"]["wall"]["axis"]
+    K1, K2 = _K(cfg, "master")[a], _K(cfg, "slave")[a]
+    ferr = res.servo["f"][0][:, a] + (K1 / K2) * res.servo["f"][1][:, a]
+    coord = [q["error_end"] for q in coordination(res) if q["t_start"] > 0]
+    tail = res.t >= res.t[-1] - 2.0
+    pp = max(float(np.ptp(res.servo["x"][s][tail], axis=0).max()) for s in range(2))
+    fin = lambda v: None if v is None or not math.isfinite(v) else float(v)
+    acct = res.accounting if res.accounting is not None else np.zeros((2, 4))
+    return {
+        "method": method_name(res),
+        "passivity_margin": fin(np.min(V[0] + W - V)),
+        "controller_excess": fin(np.max(controller_excess_series(res))),
+        "debt_max": float(acct[:, 2].max()),
+        "tracking_rms": fin(np.sqrt(np.mean(d[free] ** 2))) if free.any() else None,
+        "tracking_max": fin(d[free].max()) if free.any() else None,
+        "force_error_rms": fin(np.sqrt(np.mean(ferr[contact] ** 2))) if contact.sum() >= 10 else None,
+        "coordination": fin(max(coord)) if coord else None,
+        "settling_time": settling_time(res),
+        "tail_peak_to_peak": fin(pp),
+        "chatter_rms": fin(chatter(applied_force(res, 0)[:, 0], 1.0 / cfg["servo_rate"])),
+        "mechanism_energy": fin(mechanism_energy(res)),
+        "cost_per_tick_us": fin(cost_per_tick_us),
+    }

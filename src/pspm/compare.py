@@ -1,0 +1,194 @@
+"""``pspm compare``: one scenario, several coupling methods, identical traces.
+
+Every method runs the same robots, gains, servo and packet rates, operator script, walls and the
+same channel realisation (the schedules depend only on the config's seed and network keys, never
+on the method: ``sim.model.schedules``).  ``compare`` resolves and validates every method's
+config first (bad input: one ``ConfigError`` line, nothing written), then simulates each, times
+its compiled loop, and writes ``DIR/METHOD/`` (the run contract with ``"method"``),
+``DIR/compare.csv``, ``DIR/compare.md`` and ``DIR/compare.png``.  The driver behind ``pspm
+compare`` and the comparison section of ``pspm reproduce``; may import every layer below it.
+"""
+import time
+from pathlib import Path
+
+DEFAULT_METHODS = ("pspm", "pd", "tdpa", "wave", "tank")
+
+
+def parse_methods(text):
+    """'pspm,pd,...' -> tuple of method names (validated: known, no repeats, at least one)."""
+    from pspm.coupling import METHODS
+    from pspm.scenarios import ConfigError
+
+    names = tuple(m.strip() for m in str(text).split(",") if m.strip())
+    if not names:
+        raise ConfigError("--methods: expected a comma-separated list, e.g. pspm,pd,tdpa,wave,tank")
+    for m in names:
+        if m not in METHODS:
+            raise ConfigError(f"--methods: unknown method {m!r}; known: {', '.join(METHODS)}")
+    dup = sorted({m for m in names if names.count(m) > 1})
+    if dup:
+        raise ConfigError(f"--methods: {dup[0]!r} given twice")
+    return names
+
+
+def _key(item):
+    from pspm.scenarios import parse_override
+
+    return (parse_override(item) if isinstance(item, str) else item)[0]
+
+
+def resolve_methods(scenario, methods, overrides=(), seed=None):
+    """{method: resolved config}: the scenario with the overrides, each method's own table keys
+    routed to it alone (a key of a method not compared is an error) and the method's own
+    settings (``pd``: pspm.enabled = false) last."""
+    from pspm.coupling import METHODS
+    from pspm.scenarios import ConfigError, resolve
+    from pspm.scenarios.config import METHOD_TABLES
+
+    owner = {}
+    for item in overrides:
+        table = _key(item).split(".", 1)[0]
+        if table in METHOD_TABLES:
+            m = METHOD_TABLES[table]
+            if m not in methods:
+                raise ConfigError(f"{_key(item)}: a key of method {m!r}, which is not compared "
+                                  f"(--methods {','.join(methods)})")
+            owner[id(item)] = m
+    cfgs = {}
+    for m in methods:
+        ov = [item for item in overrides if owner.get(id(item), m) == m]
+        cfg = resolve(scenario, [*ov, *METHODS[m].overrides], seed=seed, method=m)
+        if cfg["mode"] != "teleop":
+            raise ConfigError(f"mode: pspm compare runs teleoperation scenarios (mode = 'teleop'), got "
+                              f"{cfg['mode']!r}; haptic mode is PSPM's (pspm run)")
+        cfgs[m] = cfg
+    return cfgs
+
+
+def core_time(cfg, method, repeat=3):
+    """Best wall time [s] of the compiled loop of ``method`` on ``cfg`` without logs (after a
+    warm-up run: compile or cache load)."""
+    from pspm.sim import engine, run
+
+    args, _ = run.prepare(cfg, method)
+    engine.run_loop(*args, False)
+    best = float("inf")
+    for _ in range(max(1, repeat)):
+        t0 = time.perf_counter()
+        engine.run_loop(*args, False)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def run_method(cfg, method, *, repeat=3):
+    """(Result, metrics) of one method: simulated with logs, its core timed, its metrics."""
+    from pspm.analysis import compute_metrics
+    from pspm.analysis.compare import compare_metrics
+    from pspm.sim import simulate
+
+    res = simulate(cfg, method)
+    dt = core_time(cfg, method, repeat)
+    row = compare_metrics(res, cost_per_tick_us=1e6 * dt / len(res.t))
+    metrics = {"compare": row, "core_seconds": dt, "network": res.network,
+               "saturated_ticks1": res.saturated_ticks[0], "saturated_ticks2": res.saturated_ticks[1]}
+    if method in ("pspm", "pd"):
+        metrics.update(compute_metrics(res))
+    else:
+        metrics["method_totals"] = {k: [float(q) for q in v] for k, v in res.method_log["totals"].items()}
+    return res, metrics
+
+
+def _fmt(v, unit):
+    if v is None:
+        return "-"
+    if isinstance(v, str):
+        return v
+    scale = {"m": (1e3, "mm"), "us": (1.0, "us"), "s": (1.0, "s"), "N": (1.0, "N"), "J": (1e3, "mJ")}.get(unit)
+    if scale is None:
+        return f"{v:.3g}"
+    return f"{v * scale[0]:.3g}"
+
+
+def table_markdown(rows, *, title=None):
+    """A Markdown table of the rows (``analysis.compare.COLUMNS``) with display units."""
+    from pspm.analysis.compare import COLUMNS
+
+    disp = {"m": "mm", "J": "mJ", "us": "us", "s": "s", "N": "N", "": ""}
+    head = [c if not u else f"{c} [{disp[u]}]" for c, u, _ in COLUMNS]
+    lines = [f"### {title}", ""] if title else []
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        lines.append("| " + " | ".join(_fmt(r[c], u) for c, u, _ in COLUMNS) + " |")
+    return "\n".join(lines)
+
+
+def write_table_csv(path, rows):
+    """``compare.csv``: a header of ``analysis.compare.COLUMNS`` (SI units), a row per method
+    (empty: undefined)."""
+    import csv
+    import os
+
+    from pspm.analysis.compare import COLUMNS
+
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow([c for c, _, _ in COLUMNS])
+        for r in rows:
+            w.writerow(["" if r[c] is None else (r[c] if isinstance(r[c], str) else f"{r[c]:.12g}")
+                        for c, _, _ in COLUMNS])
+    os.replace(tmp, path)
+
+
+def legend_markdown():
+    from pspm.analysis.compare import COLUMNS
+
+    return "\n".join(f"- `{c}`" + (f" [{u}]" if u else "") + f": {doc}" for c, u, doc in COLUMNS[1:])
+
+
+def compare(scenario, out, *, methods=DEFAULT_METHODS, seed=None, overrides=(), plot=True, repeat=3, quiet=False):
+    """Run ``scenario`` with every method of ``methods`` into ``out``; returns (rows, results).
+
+    Parameters
+    ----------
+    scenario : str
+        A shipped scenario name or a TOML path (teleoperation mode).
+    out : path
+        Output directory: ``METHOD/`` per method, ``compare.csv``, ``compare.md``, ``compare.png``.
+    methods : sequence of str
+        Names of ``pspm.coupling.METHODS``.
+    seed : int, optional
+        The network's seed (the same for every method).
+    overrides : sequence
+        ``KEY=VALUE`` items (or (key, value) pairs), as ``pspm run --set``.
+    repeat : int
+        Timed runs of each method's compiled loop (best is reported).
+    """
+    from pspm.sim.output import write_run
+
+    cfgs = resolve_methods(scenario, methods, overrides, seed)   # every config valid before anything is written
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows, results = [], {}
+    for m in methods:
+        t0 = time.perf_counter()
+        res, metrics = run_method(cfgs[m], m, repeat=repeat)
+        write_run(res, out / m, metrics)
+        rows.append(metrics["compare"])
+        results[m] = res
+        if not quiet:
+            print(f"  {m:<5} {time.perf_counter() - t0:5.1f} s (core {1e3 * metrics['core_seconds']:.0f} ms)",
+                  flush=True)
+    write_table_csv(out / "compare.csv", rows)
+    cfg0 = next(iter(cfgs.values()))
+    md = [f"# pspm compare: `{cfg0['name']}`", "", cfg0["description"], "",
+          f"{cfg0['duration']:g} s at {cfg0['servo_rate']:g} Hz, seed {cfg0['seed']}, the same channel realisation "
+          "for every method.", "", table_markdown(rows), "", legend_markdown(), ""]
+    if plot:
+        from pspm.plotting import plot_compare
+
+        plot_compare(results, out / "compare.png", title=f"{cfg0['name']}: {', '.join(methods)}")
+        md += ["![compare](compare.png)", ""]
+    (out / "compare.md").write_text("\n".join(md))
+    return rows, results
