@@ -17,7 +17,13 @@ import json
 import numpy as np
 import pytest
 from conftest import read_csv, run_cli
-from energy_checks import applied_force, credited_beyond_sent, method_tolerance, storage_excess
+from energy_checks import (
+    applied_force,
+    credited_beyond_sent,
+    method_closed_loop_excess,
+    method_tolerance,
+    storage_excess,
+)
 
 from pspm.compare import resolve_methods
 from pspm.scenarios import ConfigError
@@ -110,6 +116,22 @@ def test_wave_channel_energy_never_exceeds_what_was_sent():
     assert tot["wave_energy_credited"][1] <= tot["wave_energy_sent"][0] + 1e-15
     assert credited_beyond_sent(res) <= method_tolerance(res)
     assert np.all(sv["E"] >= -method_tolerance(res))
+
+
+def test_wave_budget_capacity_caps_the_budget_and_stays_passive():
+    """Without a capacity the budget of a shaken, lossy stabilize run grows far beyond its start;
+    with ``wave.C_max`` it never exceeds the capacity (or its start, E0), what arrives beyond it is
+    counted as overflow, and the closed loop still makes no energy."""
+    free = sim("stabilize", "wave", "duration=10.0", "network.loss=0.3")
+    capped = sim("stabilize", "wave", "duration=10.0", "network.loss=0.3", "wave.C_max=1e-3")
+    E0 = max(capped.config["master"]["E0"], capped.config["slave"]["E0"])
+    assert free.servo["E"].max() > 10 * max(E0, 1e-3)        # the budget grows when nothing caps it
+    assert np.all(free.method_log["totals"]["overflow"] == 0.0)
+    tol = method_tolerance(capped)
+    assert capped.servo["E"].max() <= max(1e-3, E0) + tol
+    assert capped.method_log["totals"]["overflow"].sum() > 0.0
+    assert method_closed_loop_excess(capped) <= tol
+    assert np.all(capped.servo["S"] >= -tol)
 
 
 # -- energy tank ---------------------------------------------------------------------------------

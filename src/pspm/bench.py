@@ -9,6 +9,9 @@ runtime's wire format 2 (seal, sendto, recvfrom, replay window, open); ``crypto`
 sealing and opening one data datagram and of one whole handshake, in-process; ``flood`` a side's
 servo period p99 without and under a bounded loopback flood (two ~4 s side runs).
 
+``compare``: the compiled loop of every coupling method of ``pspm compare`` on ``contact`` (140 s),
+best of ``repeat`` each, and their sum (the issue's goal: under 2 s of core time for the five).
+
 ``bench_sweep`` (``pspm bench --sweep``): a sweep of ``contact`` runs with random network draws
 (delay, loss, duplication) on a local Dask cluster, timed end to end, with the parallel
 efficiency against the same runs timed one after the other in this process.
@@ -42,11 +45,22 @@ def cold_start(name):
     return inner, time.perf_counter() - t0
 
 
-def bench(repeat=5, names=BENCH_SCENARIOS, udp=True, flood=True):
+def bench_compare(scenario="contact", repeat=5):
+    """{"scenario", "simulated_seconds", "methods": {m: core seconds}, "core_seconds": their sum}:
+    the compiled loop of each method of ``pspm compare`` without logs, best of ``repeat``."""
+    from pspm.compare import DEFAULT_METHODS, core_time, resolve_methods
+
+    cfgs = resolve_methods(scenario, DEFAULT_METHODS)
+    per = {m: core_time(cfgs[m], m, repeat) for m in DEFAULT_METHODS}
+    return {"scenario": scenario, "simulated_seconds": cfgs["pspm"]["duration"], "methods": per,
+            "core_seconds": sum(per.values())}
+
+
+def bench(repeat=5, names=BENCH_SCENARIOS, udp=True, flood=True, compare=True):
     """{name: {realtime_factor, core_seconds, cold_start_seconds, simulated_seconds}} and, with
-    ``udp``, ``udp_loopback``: the round trip of a packet through seal, socket, replay window
-    and open on loopback (p50, p99 [us]) and ``crypto`` (``wire.crypto_costs``); with
-    ``flood``, ``flood`` (``flood_bench``)."""
+    ``compare``, ``compare`` (``bench_compare``); with ``udp``, ``udp_loopback``: the round trip
+    of a packet through seal, socket, replay window and open on loopback (p50, p99 [us]) and
+    ``crypto`` (``wire.crypto_costs``); with ``flood``, ``flood`` (``flood_bench``)."""
     res = {}
     for name in names:
         cfg = resolve(name)
@@ -61,6 +75,8 @@ def bench(repeat=5, names=BENCH_SCENARIOS, udp=True, flood=True):
         res[name] = dict(simulated_seconds=cfg["duration"], core_seconds=best,
                          realtime_factor=cfg["duration"] / best, cold_start_seconds=inner,
                          cold_start_process_seconds=whole)
+    if compare:
+        res["compare"] = bench_compare(repeat=repeat)
     if udp:
         from pspm.runtime.wire import crypto_costs, loopback_roundtrip
 

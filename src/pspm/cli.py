@@ -76,6 +76,11 @@ def _cmd_bench(a):
                       f"per handshake (both ends) {r['handshake_us']:.0f} us; a replayed hello refused in "
                       f"{r['hello_replay_us']:.0f} us")
                 continue
+            if name == "compare":
+                per = ", ".join(f"{m} {1e3 * t:.0f}" for m, t in r["methods"].items())
+                print(f"{'compare':<12} {len(r['methods'])} methods on {r['scenario']} ({r['simulated_seconds']:g} s "
+                      f"each): {r['core_seconds']:.2f} s of core ({per} ms; goal < 2 s)")
+                continue
             if name == "flood":
                 q, f = r["quiet"], r["flooded"]
                 print(f"{'flood':<12} servo period p99 {1e3 * q['servo_period_p99']:.3f} ms quiet, "

@@ -226,6 +226,34 @@ def reproduce(out, *, seed=None, names=SCENARIOS):
     for name in names:
         cfg = runs[name]["result"].config
         lines += [f"## `{name}`", "", cfg["description"], "", f"![{name}]({name}/figure.png)", ""]
+    lines += compare_section(out, seed=seed)
     (out / "report.md").write_text("\n".join(lines) + "\n")
     print(f"report: {out / 'report.md'} ({'all claims pass' if ok_all else 'some claims FAIL'})")
     return ok_all
+
+
+#: the scenarios of the comparison section
+COMPARE_SCENARIOS = ("contact", "stabilize", "track")
+
+
+def compare_section(out, *, seed=None, names=COMPARE_SCENARIOS):
+    """The report's last section: ``pspm compare`` of every method on ``names`` into
+    ``out/compare/<name>/``; returns its Markdown lines.  Measured, not claims of the paper: it
+    does not change ``reproduce``'s result."""
+    from pspm.compare import DEFAULT_METHODS, compare, legend_markdown, table_markdown
+
+    out = Path(out)
+    lines = ["## The methods compared (`pspm compare`)", "",
+             "Every scenario run with each coupling method (" + ", ".join(f"`{m}`" for m in DEFAULT_METHODS) +
+             ") on the same robots, gains, operator script, walls and channel realisation.", ""]
+    for name in names:
+        t0 = time.perf_counter()
+        print(f"[compare] {name} ...", end="", flush=True)
+        rows, _ = compare(name, out / "compare" / name, methods=DEFAULT_METHODS, seed=seed, quiet=True)
+        print(f" {time.perf_counter() - t0:.1f} s")
+        passive = [r["method"] for r in rows if r["method"] != "pd" and (r["passivity_margin"] or 0.0) < -1e-6]
+        lines += [table_markdown(rows, title=f"`{name}`"), "",
+                  "Passive methods whose margin went below -1 uJ: " + (", ".join(passive) if passive else "none") + ".",
+                  "", f"![compare {name}](compare/{name}/compare.png)", ""]
+    lines += [legend_markdown(), ""]
+    return lines

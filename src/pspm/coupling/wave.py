@@ -26,6 +26,9 @@ sqrt(1 - dT/dt) gain of Lozano, Chopra & Spong, and survives loss, duplication a
   at most the wave energy those packets carried, with loss (a longer gap) too, and merging
   plans under varying delay only lowers the cost (convexity); each tick v is scaled down if
   1/2 v^2 Ts would exceed C (round-off, an initial offset, energy spent on a held-force debt).
+  With ``wave.C_max`` > 0, C is capped: wave energy received beyond it is dissipated (counted in
+  ``overflow``), which bounds what a side can later give back in one burst and only removes
+  energy, so passivity is kept.
   So the output wave energy never exceeds the input wave energy received: passive under any
   delay, loss, duplication and reordering.  At rest both integrals agree, which with both
   directions gives y1 = y2: the positions coordinate.
@@ -47,18 +50,20 @@ from pspm.core.pspm import spring_energy
 from pspm.coupling._util import copy, hook, rare
 
 #: b : wave impedance [N s/m]; sq : sqrt(2 b); E0 : (2,) initial wave-energy budget [J];
-#: period : packet period [s]
-Params = namedtuple("Params", ["b", "sq", "E0", "period"])
+#: C_max : (2,) the budget's capacity [J] (inf: none); period : packet period [s]
+Params = namedtuple("Params", ["b", "sq", "E0", "C_max", "period"])
 
 State = namedtuple("State", [
     "y", "ylog", "U", "Eo", "V", "target", "C", "Ecred", "t_last", "plan", "debt", "debt_max", "vin", "wout",
-    "P_prev", "withheld", "dissipated", "charged", "budget", "lv", "lw", "lV", "lU", "sent_U", "sent_E", "sent_t"])
+    "P_prev", "withheld", "overflow", "dissipated", "charged", "budget", "lv", "lw", "lV", "lU", "sent_U", "sent_E",
+    "sent_t"])
 
 
 def params(cfg, md):
     b = float(cfg["wave"]["b"])
+    cap = float(cfg["wave"]["C_max"]) if cfg["wave"]["C_max"] > 0 else np.inf
     return Params(b=b, sq=float(np.sqrt(2.0 * b)), E0=np.array([cfg[s]["E0"] for s in ("master", "slave")], float),
-                  period=float(cfg["network"]["period"]))
+                  C_max=np.full(2, cap), period=float(cfg["network"]["period"]))
 
 
 @rare
@@ -70,17 +75,21 @@ def make_state(md, P, n_sent, log):
     U0 = md.x0 * (P.b / P.sq)                             # b y(0) / sqrt(2b)
     return State(y=md.x0.copy(), ylog=md.x0.copy(), U=U0.copy(), Eo=z.copy(), V=U0.copy(), target=U0.copy(),
                  C=P.E0.copy(), Ecred=z.copy(), t_last=z.copy(), plan=z.copy(), debt=z.copy(), debt_max=z.copy(),
-                 vin=np.zeros((2, n)), wout=np.zeros((2, n)), P_prev=z.copy(), withheld=z.copy(),
+                 vin=np.zeros((2, n)), wout=np.zeros((2, n)), P_prev=z.copy(), withheld=z.copy(), overflow=z.copy(),
                  dissipated=z.copy(), charged=z.copy(), budget=z.copy(), lv=np.zeros((2, N, n)),
                  lw=np.zeros((2, N, n)), lV=np.zeros((2, N, n)), lU=np.zeros((2, N, n)),
                  sent_U=np.zeros((2, m, n)), sent_E=np.zeros((2, m)), sent_t=np.zeros((2, m)))
 
 
 @hook
-def _credit(S, s, e):
+def _credit(P, S, s, e):
+    """Wave energy e >= 0 [J] received: a debt first; beyond the capacity it is dissipated."""
     pay = min(e, S.debt[s])
     S.debt[s] -= pay
     S.C[s] += e - pay
+    if S.C[s] > P.C_max[s]:
+        S.overflow[s] += S.C[s] - P.C_max[s]
+        S.C[s] = P.C_max[s]
 
 
 @hook
@@ -91,7 +100,7 @@ def _charge(S, s, e):
 
 
 @hook
-def _pay_from_spring(md, S, s, r, y):
+def _pay_from_spring(md, P, S, s, r, y):
     """A debt: move the node toward the robot until the coupling's spring has given up the debt
     (at most all it holds).  Returns the energy paid [J]."""
     K = md.K[s]
@@ -103,7 +112,10 @@ def _pay_from_spring(md, S, s, r, y):
         y[i] = r[i] + keep * (y[i] - r[i])
     paid = P0 - spring_energy(r, y, K)
     if paid >= S.debt[s]:
-        S.C[s] += paid - S.debt[s]
+        extra = paid - S.debt[s]
+        kept = min(extra, max(P.C_max[s] - S.C[s], 0.0))
+        S.C[s] += kept
+        S.overflow[s] += extra - kept                  # beyond the capacity: dissipated
         S.debt[s] = 0.0
     else:
         S.debt[s] -= paid
@@ -128,7 +140,7 @@ def on_packet(md, P, S, s, q, accepted):
     o = 1 - s
     Eq = S.sent_E[o, q]
     if Eq > S.Ecred[s]:
-        _credit(S, s, Eq - S.Ecred[s])
+        _credit(P, S, s, Eq - S.Ecred[s])
         S.Ecred[s] = Eq
     if accepted:
         copy(S.target[s], S.sent_U[o, q])
@@ -177,7 +189,7 @@ def on_tick(md, P, S, s, it, t, got, q, r, vr, r_prev, tau_app, tau, log):
         S.C[s] = 0.0
     S.plan[s] = S.plan[s] - Ts if S.plan[s] > Ts else 0.0
     if S.debt[s] > 0.0:
-        _pay_from_spring(md, S, s, r, y)
+        _pay_from_spring(md, P, S, s, r, y)
     if S.debt[s] > S.debt_max[s]:                      # what the tick leaves owed (after paying)
         S.debt_max[s] = S.debt[s]
     # the node: the wave relation with the coupling (2) to the robot
@@ -236,7 +248,8 @@ def results(md, P, S, t):
         for name, a in (("v", S.lv), ("u", S.lw), ("V", S.lV), ("U", S.lU)):
             for i in range(n):
                 log[f"{name}{s + 1}" + ("" if n == 1 else f"_{i}")] = a[s, :, i]
-    totals = {"withheld": S.withheld.copy(), "dissipated": S.dissipated.copy(), "charged": S.charged.copy(),
-              "debt_final": S.debt.copy(), "debt_max": S.debt_max.copy(), "wave_energy_sent": S.Eo.copy(),
+    totals = {"withheld": S.withheld.copy(), "overflow": S.overflow.copy(), "dissipated": S.dissipated.copy(),
+              "charged": S.charged.copy(), "debt_final": S.debt.copy(), "debt_max": S.debt_max.copy(),
+              "wave_energy_sent": S.Eo.copy(),
               "wave_energy_credited": S.Ecred.copy()}
     return {"table": log, "totals": totals}

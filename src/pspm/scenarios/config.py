@@ -115,7 +115,10 @@ SCHEMA = {
     "tdpa.reflection": Spec("bool", False, "tdpa: keep energy a port puts in for reflection at that port "
                             "(Panzirsch et al. 2019) before transmitting the rest"),
     "tdpa.reserve": Spec("float", 0.03, "tdpa: size of the reflection reserve [J]", gt=0, hi=1.0e3),
-    "wave.b": Spec("float", 10.0, "wave: wave impedance b [N s/m]", gt=0, hi=1.0e6),
+    "wave.b": Spec("float", 5.0, "wave: wave impedance b [N s/m] (default: the scenarios' coupling damping B)", gt=0,
+                   hi=1.0e6),
+    "wave.C_max": Spec("float", 0.0, "wave: capacity of a side's wave-energy budget, received energy beyond it is "
+                       "dissipated [J]; 0: no limit", lo=0, hi=1.0e3),
     "tank.H_max": Spec("float", 0.03, "tank: tank capacity, energy above it is dissipated [J]", gt=0, hi=1.0e3),
     "tank.H_min": Spec("float", 1.0e-3, "tank: level the passivity layer keeps after a tick's predicted "
                        "outflow [J]", lo=0, hi=1.0e3),
