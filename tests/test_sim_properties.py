@@ -10,7 +10,7 @@ force_limit; the held accounting books the force applied, so saturated runs are 
 """
 import numpy as np
 import pytest
-from configs import random_config
+from configs import EXAMPLES, random_config
 from conftest import simulate_scenario
 from energy_checks import closed_loop_excess, controller_excess, held_per_interval, reading_allowance, tolerance
 from hypothesis import HealthCheck, given, settings
@@ -19,10 +19,8 @@ from hypothesis import strategies as st
 from pspm.scenarios import resolve
 from pspm.sim import simulate
 
-# a CI profile of >= 200 examples per property; HYPOTHESIS_PROFILE=long for local runs
-settings.register_profile("ci", max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-settings.register_profile("long", max_examples=2000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-settings.load_profile("ci")
+settings.register_profile("pspm", deadline=None, suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("pspm")
 
 
 def check_events(res):
@@ -61,6 +59,18 @@ def check_events(res):
         if s == 1 and res.ve is not None:
             continue                   # the VE proxy harvests its exact discrete dissipation
         raw = e["Dmin_samples"] if cfg["pspm"]["dmin"] == "samples" else e["Dmin_range"]
+        # D_min (5) and the samples bound <= the interval's damping dissipation D, per interval and
+        # without slack: both bound int B xd^2 along the substeps' piecewise-linear path from
+        # below (Cauchy-Schwarz), and D is that integral
+        # (the differences of positions round at eps |x|: 8 eps sqrt(sum B X^2) sqrt(D_min / T))
+        B = np.broadcast_to(np.asarray(cfg[side]["B"], float), (cfg["dof"],))
+        X2 = float((B * np.abs(sv["x"][s]).max(axis=0) ** 2).sum())
+        T = np.diff(np.concatenate([[0.0], e["t"]]))
+        for est in (e["Dmin_range"], e["Dmin_samples"]):
+            rnd = 8 * np.finfo(float).eps * np.sqrt(X2 * est / np.maximum(T, 1e-300))
+            assert np.all(est <= e["D"] * (1 + 1e-12) + rnd + 1e-18)
+        if cfg["pspm"]["enabled"]:
+            check_credits(res, s)
         paid = e["charge"] - e["debt"]
         assert np.all(paid >= 0.0) and np.all(e["Dmin_prev"] >= -e["charge"] * (1 + 1e-12))
         if held_mode and cfg["pspm"]["enabled"]:
@@ -77,6 +87,20 @@ def check_events(res):
             prev_debt = np.concatenate([[0.0], e["debt"][:-1]])
             assert np.all(np.abs(e["charge"] - prev_debt - np.maximum(-e["Dmin_held"], 0.0)) <= hscale)
             assert np.all(e["Dmin_prev"] <= np.maximum(e["Dmin_held"], 0.0) + hscale)
+
+
+def check_credits(res, s):
+    """Side s credits at each event exactly the dE of the other side's distinct packets taken
+    since its previous event (the first copy's receive tick; duplicates never), from packets.csv."""
+    cfg, e, pk = res.config, res.events[s], res.packets
+    Ts = 1.0 / cfg["servo_rate"]
+    m = (pk["side"] == (2 if s == 0 else 1)) & (pk["arrivals"] > 0)
+    t_send, t_arr, dE = pk["t_send"][m], pk["t_arrival"][m], pk["dE"][m]
+    tick = np.maximum(np.ceil(t_arr / Ts - 1e-9), np.ceil(t_send / Ts - 1e-9) + 1)
+    ev_tick = np.rint(e["t"] / Ts)
+    prev = np.concatenate([[-1.0], ev_tick[:-1]])
+    want = np.array([dE[(tick > a) & (tick <= b)].sum() for a, b in zip(prev, ev_tick, strict=True)])
+    np.testing.assert_allclose(e["dEy"], want, rtol=1e-12, atol=1e-18)
 
 
 def assert_passive(res):
@@ -98,7 +122,7 @@ def simulate_overrides(base, overrides):
     return simulate(resolve(base, overrides))
 
 
-@settings(max_examples=200)
+@settings(max_examples=EXAMPLES)
 @given(random_config())
 def test_random_configs_are_exactly_passive(c):
     """Over the whole config space (light frictionless devices, arms, 1-3 DOF, 250-2000 Hz,
@@ -110,7 +134,7 @@ def test_random_configs_are_exactly_passive(c):
     assert res.accounting[:, 3].max() <= res.accounting[:, 2].max()
 
 
-@settings(max_examples=60)
+@settings(max_examples=EXAMPLES)
 @given(random_config(haptic=False, encoder=True))
 def test_random_configs_with_encoders(c):
     """Readings rounded to an encoder count: the bound books the worst reading error, the
@@ -125,7 +149,7 @@ def test_random_configs_with_encoders(c):
         assert controller_excess(res, s) <= tolerance(res) + 2 * row + res.accounting[s, 2]
 
 
-@settings(max_examples=100)
+@settings(max_examples=EXAMPLES)
 @given(random_config(haptic=False), st.sampled_from(["continuous"]))
 def test_continuous_sampling_keeps_the_letter_of_the_paper(c, sampling):
     """pspm.sampling = continuous: the event harvests the D_min estimate whole (the paper's
@@ -208,3 +232,18 @@ def test_dissipation_sums_match_the_event_log():
         np.testing.assert_allclose(res.dissipation_sums[s], want, rtol=1e-12, atol=1e-15)
         assert 0.0 < want[0] <= want[2] and want[1] <= want[2] * (1 + 1e-9)
         np.testing.assert_allclose(res.accounting[s, 0], held_per_interval(res, s).sum(), rtol=1e-9, atol=1e-15)
+
+
+def test_release_free_held_is_passive_continuous_is_not():
+    """The shipped frictionless release: harvesting what the held control dissipated keeps the
+    loop passive to round-off; (5) as if the control were continuous makes energy (the issue
+    measured -0.042 J against V(0) = 0.03 J)."""
+    held = simulate_scenario("release-free", "duration=15.0")
+    cont = simulate_scenario("release-free", "duration=15.0", 'pspm.sampling="continuous"')
+    check_events(held)
+    assert_passive(held)
+    assert closed_loop_excess(cont, windowed=False) > 0.01
+    assert controller_excess(cont, 0, windowed=False) > 1e-3
+    # what the continuous (5) harvested beyond the held control's real dissipation
+    over = sum((e["Dmin_prev"] - np.maximum(e["Dmin_held"], 0)).clip(0).sum() for e in cont.events)
+    assert over > 0.01

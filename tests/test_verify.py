@@ -1,6 +1,7 @@
 """Every shipped PSPM scenario, run through the CLI, passes the independent checker
-shared/tools/verify_run.py (--expect-pspm): identity, dP, E-range, dEx-rule, chain, optimality
-(KKT), D_min <= dissipation, shuffling, servo consistency and passivity; at the scenario's seed
+shared/tools/verify_run.py (--expect-pspm; point-mass teleoperation with --strict-controller):
+identity, dP, E-range, dEx-rule, chain, optimality (KKT), D_min <= dissipation, shuffling, servo
+consistency, the exact port work, the energy in flight and passivity; at the scenario's seed
 and two others, on its network and on a lossy, duplicating one."""
 import pytest
 from conftest import PSPM_SCENARIOS, run_scenario_cli
@@ -19,6 +20,12 @@ MATRIX = {n: {**DURATION, **HAPTIC}.get(n, min(20.0, resolve(n)["duration"])) fo
 NETWORKS = {"net-default": (), "net-lossy": ("network.loss=0.2", "network.duplicate=0.3")}
 
 
+def strict(name):
+    """Point-mass teleoperation also passes the friction-blind controller checks."""
+    cfg = resolve(name)
+    return ("--strict-controller",) if cfg["mode"] == "teleop" and cfg["master"]["model"] == "point" else ()
+
+
 def test_every_pspm_scenario_is_covered():
     assert set(PSPM_SCENARIOS) | set(HAPTIC) <= set(SHIPPED_ON)
     assert set(DURATION) == set(PSPM_SCENARIOS)
@@ -33,7 +40,7 @@ def test_verify_run_passes(name, seed, net, tmp_path, verify_run, capsys):
     rc = run_scenario_cli(name, out, f"duration={MATRIX[name]}", *NETWORKS[net], seed=seed)
     capsys.readouterr()
     assert rc == 0
-    p = verify_run(out, "--expect-pspm")
+    p = verify_run(out, "--expect-pspm", *strict(name))
     assert p.returncode == 0, f"verify_run.py rejected {name} seed={seed} {net}:\n{p.stdout}\n{p.stderr}"
     assert "checks pass" in p.stdout.strip().splitlines()[-1]
 
@@ -44,8 +51,10 @@ def test_verify_run_passes_full_duration(name, tmp_path, verify_run, capsys):
     out = tmp_path / "run"
     assert run_scenario_cli(name, out) == 0
     capsys.readouterr()
-    p = verify_run(out, "--expect-pspm")
+    p = verify_run(out, "--expect-pspm", *strict(name))
     assert p.returncode == 0, f"verify_run.py rejected {name}:\n{p.stdout}\n{p.stderr}"
+    header = (out / "servo.csv").read_text().split("\n", 1)[0].split(",")
+    assert "W1" in header and (out / "packets.csv").is_file()       # the exact port work, packets
 
 
 def test_verify_run_rejects_pspm_off_and_tampered_runs(tmp_path, verify_run, capsys):
@@ -67,3 +76,36 @@ def test_verify_run_rejects_pspm_off_and_tampered_runs(tmp_path, verify_run, cap
     (run / "events.csv").write_text("\n".join(lines) + "\n")
     p = verify_run(run, "--expect-pspm")
     assert p.returncode == 1 and "identity" in p.stdout.splitlines()[-1]
+
+
+@pytest.mark.parametrize("name", ["contact", "contact-iir", "stabilize"])
+def test_a_touch_encoder_passes_the_checker(name, tmp_path, verify_run, capsys):
+    """Both devices read through a 55 um encoder (a 3D Systems Touch at the tip): the readings
+    are logged as xr, vr beside the truth, and the run passes the shared checker (the control
+    law on the readings, the energy on the truth), friction-blind controller checks included."""
+    out = tmp_path / "run"
+    sets = ("master.encoder=5.5e-5", "slave.encoder=5.5e-5", f"duration={min(MATRIX[name], 20.0)}")
+    assert run_scenario_cli(name, out, *sets) == 0
+    capsys.readouterr()
+    header = (out / "servo.csv").read_text().split("\n", 1)[0].split(",")
+    assert {"xr1", "vr1", "xr2", "vr2"} <= set(header)
+    p = verify_run(out, "--expect-pspm", "--strict-controller")
+    assert p.returncode == 0, f"verify_run.py rejected {name} with encoders:\n{p.stdout}\n{p.stderr}"
+
+
+@pytest.mark.parametrize("ci,outcome", [("", "skipped"), ("true", "error")])
+def test_a_missing_checker_skips_or_fails_in_ci(ci, outcome, tmp_path):
+    """No silent skip in CI: without the shared checker a test that needs it is skipped (and
+    listed) on a newcomer's clone, and fails with CI=true."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = dict(os.environ, CI=ci, PSPM_VERIFY_RUN=str(tmp_path / "nowhere" / "verify_run.py"))
+    test = Path(__file__).with_name("test_verify.py")
+    p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rs",
+                        f"{test}::test_verify_run_rejects_pspm_off_and_tampered_runs"], env=env,
+                       capture_output=True, text=True, timeout=300, cwd=test.parent.parent)
+    assert f"1 {outcome}" in p.stdout, p.stdout[-2000:]
+    assert "verify_run.py not found" in p.stdout
