@@ -1,7 +1,8 @@
 """PSPM's run directories are byte-identical to those of the code before the simulator was
-reshaped (``pspm_reference``: SHA-256 of every file ``pspm run`` wrote at commit 45fd638 for
-cases covering teleoperation, the IIR, encoders, saturation, echo, continuous sampling, a debt,
-n-DOF, the arm, plain PD and haptic mode), for the same seed and config."""
+reshaped (``pspm_reference``: SHA-256 of every file ``pspm run`` wrote at main's commit 548a0e7,
+before the reshape, for cases covering teleoperation, the IIR, encoders, saturation, echo,
+continuous sampling, a debt, n-DOF, the arm, plain PD and haptic mode), for the same seed and
+config."""
 import hashlib
 import json
 
