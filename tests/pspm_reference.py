@@ -10,10 +10,10 @@ human-like operator: minimum-jerk reaches and a tremor).
 wrote for each case at commit 548a0e7 (main with issue 15's operator and scenarios, before the
 simulator was reshaped for ``pspm compare``: its code, not the code under test), by ``python
 tests/pspm_reference.py [KEEP_DIR]`` run with that checkout's ``src`` first on ``PYTHONPATH``
-(KEEP_DIR: also keep the files, gzipped, to diff against; a few MB, so not in the repository).  The test (``test_pspm_identical.py``)
-runs the same cases with the code under test and compares the digests of every file: any
-changed byte of any file fails it.  ``figure.png`` is compared only under the matplotlib version
-that wrote it (PNG bytes depend on matplotlib and freetype, not on the simulation).
+(KEEP_DIR: also keep the files, gzipped, to diff against; a few MB, so not in the repository).
+The test (``test_pspm_identical.py``) runs the same cases with the code under test and compares
+the digests of every file: any changed byte of any file fails it.  ``figure.png`` is compared
+only under the matplotlib version that wrote it (PNG bytes depend on matplotlib and freetype, not on the simulation).
 
 The numbers depend only on IEEE double arithmetic in numpy and numba's LLVM code and on libm's
 sin/cos/exp; should another platform round one of them differently, regenerate the files there

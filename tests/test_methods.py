@@ -231,6 +231,37 @@ BAD = [
 ]
 
 
+def test_reproduce_comparison_section(tmp_path, capsys):
+    """``pspm reproduce``'s comparison section: a table per scenario with a row per method (its
+    numbers those of the run directories it wrote) and the figure it links to."""
+    from pspm.compare import DEFAULT_METHODS
+    from pspm.reproduce import compare_section
+
+    lines = compare_section(tmp_path, names=("stabilize", "track"), overrides=("duration=3.0",))
+    capsys.readouterr()
+    text = "\n".join(lines)
+    assert text.startswith("## The methods compared")
+    for name in ("stabilize", "track"):
+        assert f"### `{name}`" in text and f"](compare/{name}/compare.png)" in text
+        assert (tmp_path / "compare" / name / "compare.png").stat().st_size > 10000
+        table = text.split(f"### `{name}`")[1].split("\n\n")[1].splitlines()[2:]
+        assert [r.split(" | ")[0].lstrip("| ") for r in table] == list(DEFAULT_METHODS)
+        for m, row in zip(DEFAULT_METHODS, table, strict=True):
+            summ = json.loads((tmp_path / "compare" / name / m / "summary.json").read_text())
+            assert summ["method"] == m and summ["config"]["duration"] == 3.0
+            margin = summ["metrics"]["compare"]["passivity_margin"]
+            assert row.split(" | ")[1] == f"{1e3 * margin:.3g}"          # mJ, as the run measured it
+
+
+def test_bench_compare_times_every_method():
+    from pspm.bench import bench_compare
+
+    r = bench_compare("stabilize", repeat=1, duration=1.0)
+    assert r["scenario"] == "stabilize" and r["simulated_seconds"] == 1.0
+    assert list(r["methods"]) == list(METHODS) and all(t > 0 for t in r["methods"].values())
+    assert r["core_seconds"] == pytest.approx(sum(r["methods"].values()))
+
+
 @pytest.mark.parametrize("args,key", BAD, ids=[b[1] for b in BAD])
 def test_compare_bad_input_one_line_exit_2_nothing_written(args, key, tmp_path, capsys):
     out = tmp_path / "out"

@@ -134,7 +134,8 @@ def test_claim_rows_carry_the_papers_words():
 def test_report_shows_the_new_claims(tmp_path, capsys):
     """``reproduce`` over the runs the new claims need writes them into report.md, each with the
     paper's words and a verdict, and the human-like operator's section."""
-    ok = reproduce.reproduce(tmp_path, names=("contact", "contact-iir", "stabilize", "stabilize-off"))
+    ok = reproduce.reproduce(tmp_path, names=("contact", "contact-iir", "stabilize", "stabilize-off"),
+                             compare_names=())    # the comparison section: test_methods
     capsys.readouterr()
     text = (tmp_path / "report.md").read_text()
     assert "| scenario | paper | the paper's words | claim | measured | result |" in text

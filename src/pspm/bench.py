@@ -11,8 +11,9 @@ servo period p99 without and under a bounded loopback flood (two ~4 s side runs)
 ``lateness_bench`` (``pspm bench --lateness``): a side's tick lateness (p50, p99, max) and
 deadline misses without and with ``--realtime`` (SCHED_FIFO, mlockall, one CPU).
 
-``compare``: the compiled loop of every coupling method of ``pspm compare`` on ``contact`` (140 s),
-best of ``repeat`` each, and their sum (the issue's goal: under 2 s of core time for the five).
+``compare``: the compiled loop of every coupling method of ``pspm compare`` on ``contact`` run for
+140 s (its 50 s script, then released), best of ``repeat`` each, and their sum (the goal: under 2 s
+of core time for the five).
 
 ``bench_sweep`` (``pspm bench --sweep``): a sweep of ``contact`` runs with random network draws
 (delay, loss, duplication) on a local Dask cluster, timed end to end, with the parallel
@@ -47,12 +48,14 @@ def cold_start(name):
     return inner, time.perf_counter() - t0
 
 
-def bench_compare(scenario="contact", repeat=5):
+def bench_compare(scenario="contact", repeat=5, duration=140.0):
     """{"scenario", "simulated_seconds", "methods": {m: core seconds}, "core_seconds": their sum}:
-    the compiled loop of each method of ``pspm compare`` without logs, best of ``repeat``."""
+    the compiled loop of each method of ``pspm compare`` without logs, best of ``repeat``, on
+    ``scenario`` run for ``duration`` [s] (None: its own; 140 s, the issue's goal, runs
+    ``contact``'s 50 s script on in its final release)."""
     from pspm.compare import DEFAULT_METHODS, core_time, resolve_methods
 
-    cfgs = resolve_methods(scenario, DEFAULT_METHODS)
+    cfgs = resolve_methods(scenario, DEFAULT_METHODS, () if duration is None else (("duration", duration),))
     per = {m: core_time(cfgs[m], m, repeat) for m in DEFAULT_METHODS}
     return {"scenario": scenario, "simulated_seconds": cfgs["pspm"]["duration"], "methods": per,
             "core_seconds": sum(per.values())}

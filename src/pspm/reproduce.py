@@ -521,8 +521,10 @@ def find_verifier():
     return None
 
 
-def reproduce(out, *, seed=None, names=SCENARIOS):
-    """Run the scenarios into ``out`` and write ``out/report.md``; True if every claim passes."""
+def reproduce(out, *, seed=None, names=SCENARIOS, compare_names=None):
+    """Run the scenarios into ``out`` and write ``out/report.md``; True if every claim passes.
+    ``compare_names``: the scenarios of the comparison section (None: ``COMPARE_SCENARIOS``; ()
+    none)."""
     from pspm.runner import run_scenario
 
     out = Path(out)
@@ -593,7 +595,9 @@ def reproduce(out, *, seed=None, names=SCENARIOS):
     for name in names:
         cfg = runs[name]["result"].config
         lines += [f"## `{name}`", "", cfg["description"], "", f"![{name}]({name}/figure.png)", ""]
-    lines += compare_section(out, seed=seed)
+    names_c = COMPARE_SCENARIOS if compare_names is None else tuple(compare_names)
+    if names_c:
+        lines += compare_section(out, seed=seed, names=names_c)
     (out / "report.md").write_text("\n".join(lines) + "\n")
     print(f"report: {out / 'report.md'} ({'all claims pass' if ok_all else 'some claims FAIL'})")
     return ok_all
@@ -603,10 +607,10 @@ def reproduce(out, *, seed=None, names=SCENARIOS):
 COMPARE_SCENARIOS = ("contact", "stabilize", "track")
 
 
-def compare_section(out, *, seed=None, names=COMPARE_SCENARIOS):
-    """The report's last section: ``pspm compare`` of every method on ``names`` into
-    ``out/compare/<name>/``; returns its Markdown lines.  Measured, not claims of the paper: it
-    does not change ``reproduce``'s result."""
+def compare_section(out, *, seed=None, names=COMPARE_SCENARIOS, overrides=()):
+    """The report's last section: ``pspm compare`` of every method on ``names`` (with
+    ``overrides``, ``KEY=VALUE`` items) into ``out/compare/<name>/``; returns its Markdown lines.
+    Measured, not claims of the paper: it does not change ``reproduce``'s result."""
     from pspm.compare import DEFAULT_METHODS, compare, legend_markdown, table_markdown
 
     out = Path(out)
@@ -616,7 +620,8 @@ def compare_section(out, *, seed=None, names=COMPARE_SCENARIOS):
     for name in names:
         t0 = time.perf_counter()
         print(f"[compare] {name} ...", end="", flush=True)
-        rows, _ = compare(name, out / "compare" / name, methods=DEFAULT_METHODS, seed=seed, quiet=True)
+        rows, _ = compare(name, out / "compare" / name, methods=DEFAULT_METHODS, seed=seed, overrides=overrides,
+                          quiet=True)
         print(f" {time.perf_counter() - t0:.1f} s")
         passive = [r["method"] for r in rows if r["method"] != "pd" and (r["passivity_margin"] or 0.0) < -1e-6]
         lines += [table_markdown(rows, title=f"`{name}`"), "",

@@ -28,8 +28,9 @@ COLUMNS = (
      "the device; the hand's force f1 itself is dominated by the operator's own scripted motion)"),
     ("mechanism_energy", "J", "how hard the passivity mechanism worked: the energy it withheld or dissipated, summed "
      "over its actions (PSPM: the jump energy (3) its modulation did not apply, event by event, and the overflow it "
-     "discarded; TDPA: what its series dampers absorbed; wave: what its reconstruction held back; tank: the "
-     "predicted outflow its force scaling withheld and the overflow above H_max)"),
+     "discarded; TDPA: what its series dampers absorbed; wave: what its reconstruction held back and, with "
+     "wave.C_max, the overflow above it; tank: the predicted outflow its force scaling withheld and the overflow "
+     "above H_max)"),
     ("cost_per_tick_us", "us", "core time per servo tick (both sides), best of the timed runs"),
 )
 
