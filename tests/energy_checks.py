@@ -224,7 +224,12 @@ def credited_beyond_sent(res):
 
 
 def method_tolerance(res):
-    """Round-off allowance [J]: 1e-9 of the largest stored energy, at least 1e-12."""
+    """Round-off allowance [J]: as ``tolerance`` for PSPM, 1e-8 of the energies the balances sum
+    and cancel (the largest stored energy and the largest port work), at least 1e-12.  The port
+    work counts: the plant's own balance (shared by every method) has a round-off of ~1e-9 of it
+    when a robot ends far from where it started (a robot launched out of a stiff wall at 8 m/s
+    flies 15 m: its velocity comes from differences of positions that large)."""
     sv = res.servo
     V = sv["ke"].sum(axis=0) + np.abs(sv["S"]).sum(axis=0) + np.abs(sv["Nout"]).sum(axis=0)
-    return 1e-12 + 1e-9 * float(np.max(V))
+    W = np.abs(sv["W"]).sum(axis=0)
+    return 1e-12 + 1e-8 * (float(np.max(V)) + float(np.max(W)))
