@@ -10,6 +10,8 @@ sealing and opening one data datagram and of one whole handshake, in-process; ``
 servo period p99 without and under a bounded loopback flood (two ~4 s side runs).
 ``lateness_bench`` (``pspm bench --lateness``): a side's tick lateness (p50, p99, max) and
 deadline misses without and with ``--realtime`` (SCHED_FIFO, mlockall, one CPU).
+``c_loop``: a plain C loop of ``contact``'s model (``pspm.bench_c``, compiled with ``cc -O2``
+when a compiler is there) over the same simulated time, and its time over pspm's (``ratio``).
 
 ``compare``: the compiled loop of every coupling method of ``pspm compare`` on ``contact`` run for
 140 s (its 50 s script, then released), best of ``repeat`` each, and their sum (the goal: under 2 s
@@ -80,6 +82,8 @@ def bench(repeat=5, names=BENCH_SCENARIOS, udp=True, flood=True, compare=True):
         res[name] = dict(simulated_seconds=cfg["duration"], core_seconds=best,
                          realtime_factor=cfg["duration"] / best, cold_start_seconds=inner,
                          cold_start_process_seconds=whole)
+    if "contact" in res:
+        res["c_loop"] = c_loop_ratio(res["contact"], repeat)
     if compare:
         res["compare"] = bench_compare(repeat=repeat)
     if udp:
@@ -90,6 +94,17 @@ def bench(repeat=5, names=BENCH_SCENARIOS, udp=True, flood=True, compare=True):
     if flood:
         res["flood"] = flood_bench()
     return res
+
+
+def c_loop_ratio(contact, repeat=5):
+    """The plain C loop of ``contact``'s model (``pspm.bench_c``) over the same simulated time,
+    and ``ratio``: its core time over pspm's (>= 1: pspm's compiled loop is as fast as C)."""
+    from pspm.bench_c import c_loop
+
+    r = c_loop(contact["simulated_seconds"], repeat)
+    if "core_seconds" in r:
+        r["ratio"] = r["core_seconds"] / contact["core_seconds"]
+    return r
 
 
 def _peer_socket(port):
