@@ -83,6 +83,11 @@ def method_of(cfg, method=None):
 def prepare(cfg, method=None):
     """Arguments of ``engine.run_loop`` (without ``log``) for a resolved config, and the channel's
     schedules: ``((md, ch, P), sch)``, P the method's ``Params``."""
+    if cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco":
+        from pspm.scenarios import ConfigError
+
+        raise ConfigError("ve.engine: 'mujoco' runs in pspm.sim.mujoco_ve (pspm.sim.simulate), not in the compiled "
+                          "loop of the point proxy")
     name = method_of(cfg, method)
     table = METHODS[name].table
     if table is not None and table not in cfg:
@@ -94,6 +99,15 @@ def prepare(cfg, method=None):
 def simulate(cfg, method=None):
     """Simulate a resolved config with a coupling method (default: pspm, or pd when
     pspm.enabled is false) and return its ``Result``."""
+    if cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco":   # a MuJoCo scene as the VE: its own driver
+        from pspm.sim.mujoco_ve import simulate as simulate_mujoco
+
+        if method_of(cfg, method) not in ("pspm", "pd"):           # its driver runs PSPM's core (on or off)
+            from pspm.scenarios import ConfigError
+
+            raise ConfigError(f"ve.engine: 'mujoco' runs with the methods pspm, pd only (pspm.sim.mujoco_ve), got "
+                              f"method {method_of(cfg, method)!r}")
+        return simulate_mujoco(cfg)
     name = method_of(cfg, method)
     args, sch = prepare(cfg, name)
     md = args[0]
