@@ -7,9 +7,9 @@ held and continuous sampling), take-off, 3-DOF with anisotropic K, the 2-link ar
 human-like operator: minimum-jerk reaches and a tremor).
 
 ``manifest.json`` holds the SHA-256 of every file ``pspm run`` (``pspm.runner.run_scenario``)
-wrote for each case at commit 548a0e7 (main with issue 15's operator and scenarios, before the
-simulator was reshaped for ``pspm compare``: its code, not the code under test), by ``python
-tests/pspm_reference.py [KEEP_DIR]`` run with that checkout's ``src`` first on ``PYTHONPATH``
+wrote for each case at commit 021c0a2 (main with issue 15's operator and issue 14's MuJoCo VE,
+before the simulator was reshaped for ``pspm compare``: its code, not the code under test), by
+``python tests/pspm_reference.py [KEEP_DIR]`` run with that checkout's ``src`` first on ``PYTHONPATH``
 (KEEP_DIR: also keep the files, gzipped, to diff against; a few MB, so not in the repository).
 The test (``test_pspm_identical.py``) runs the same cases with the code under test and compares
 the digests of every file: any changed byte of any file fails it.  ``figure.png`` is compared
@@ -17,7 +17,7 @@ only under the matplotlib version that wrote it (PNG bytes depend on matplotlib 
 
 The numbers depend only on IEEE double arithmetic in numpy and numba's LLVM code and on libm's
 sin/cos/exp; should another platform round one of them differently, regenerate the files there
-from that commit: ``git worktree add --detach /tmp/base 548a0e7`` and run this script with that
+from that commit: ``git worktree add --detach /tmp/base 021c0a2`` and run this script with that
 checkout's ``src`` first on ``PYTHONPATH``.
 """
 import gzip
@@ -27,7 +27,7 @@ import sys
 from pathlib import Path
 
 DATA = Path(__file__).resolve().parent / "data" / "pspm-reference"
-BASE_COMMIT = "548a0e7"
+BASE_COMMIT = "021c0a2"
 
 _SCRIPT = ('operator.phases=[{until = 0.3, kind = "release"}, {until = 1.2, kind = "move", target = 0.03}, '
            '{until = 2.2, kind = "hold"}, {until = 2.8, kind = "move", target = -0.05}, '

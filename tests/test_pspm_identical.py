@@ -1,5 +1,5 @@
 """PSPM's run directories are byte-identical to those of the code before the simulator was
-reshaped (``pspm_reference``: SHA-256 of every file ``pspm run`` wrote at main's commit 548a0e7,
+reshaped (``pspm_reference``: SHA-256 of every file ``pspm run`` wrote at main's commit 021c0a2,
 before the reshape, for cases covering teleoperation, the IIR, encoders, saturation, echo,
 continuous sampling, a debt, n-DOF, the arm, plain PD and haptic mode), for the same seed and
 config."""
