@@ -13,6 +13,10 @@ deadline misses without and with ``--realtime`` (SCHED_FIFO, mlockall, one CPU).
 ``c_loop``: a plain C loop of ``contact``'s model (``pspm.bench_c``, compiled with ``cc -O2``
 when a compiler is there) over the same simulated time, and its time over pspm's (``ratio``).
 
+``compare``: the compiled loop of every coupling method of ``pspm compare`` on ``contact`` run for
+140 s (its 50 s script, then released), best of ``repeat`` each, and their sum (the goal: under 2 s
+of core time for the five).
+
 ``bench_sweep`` (``pspm bench --sweep``): a sweep of ``contact`` runs with random network draws
 (delay, loss, duplication) on a local Dask cluster, timed end to end, with the parallel
 efficiency against the same runs timed one after the other in this process.
@@ -46,11 +50,24 @@ def cold_start(name):
     return inner, time.perf_counter() - t0
 
 
-def bench(repeat=5, names=BENCH_SCENARIOS, udp=True, flood=True):
+def bench_compare(scenario="contact", repeat=5, duration=140.0):
+    """{"scenario", "simulated_seconds", "methods": {m: core seconds}, "core_seconds": their sum}:
+    the compiled loop of each method of ``pspm compare`` without logs, best of ``repeat``, on
+    ``scenario`` run for ``duration`` [s] (None: its own; 140 s, the issue's goal, runs
+    ``contact``'s 50 s script on in its final release)."""
+    from pspm.compare import DEFAULT_METHODS, core_time, resolve_methods
+
+    cfgs = resolve_methods(scenario, DEFAULT_METHODS, () if duration is None else (("duration", duration),))
+    per = {m: core_time(cfgs[m], m, repeat) for m in DEFAULT_METHODS}
+    return {"scenario": scenario, "simulated_seconds": cfgs["pspm"]["duration"], "methods": per,
+            "core_seconds": sum(per.values())}
+
+
+def bench(repeat=5, names=BENCH_SCENARIOS, udp=True, flood=True, compare=True):
     """{name: {realtime_factor, core_seconds, cold_start_seconds, simulated_seconds}} and, with
-    ``udp``, ``udp_loopback``: the round trip of a packet through seal, socket, replay window
-    and open on loopback (p50, p99 [us]) and ``crypto`` (``wire.crypto_costs``); with
-    ``flood``, ``flood`` (``flood_bench``)."""
+    ``compare``, ``compare`` (``bench_compare``); with ``udp``, ``udp_loopback``: the round trip
+    of a packet through seal, socket, replay window and open on loopback (p50, p99 [us]) and
+    ``crypto`` (``wire.crypto_costs``); with ``flood``, ``flood`` (``flood_bench``)."""
     res = {}
     for name in names:
         cfg = resolve(name)
@@ -70,6 +87,8 @@ def bench(repeat=5, names=BENCH_SCENARIOS, udp=True, flood=True):
     mj = mujoco_bench(repeat)
     if mj is not None:
         res["mj-box"] = mj
+    if compare:
+        res["compare"] = bench_compare(repeat=repeat)
     if udp:
         from pspm.runtime.wire import crypto_costs, loopback_roundtrip
 

@@ -1,10 +1,13 @@
-"""The simulator: a driver of the PSPM core for simulated time.
+"""The simulator: a driver of the coupling methods (PSPM's core among them) for simulated time.
 
-``engine``: the compiled tick loop.  ``run``: config -> arrays -> ``Result``.  ``output``: the
-run directory contract (summary.json, servo.csv, events.csv).  ``device``: the haptic device's
-ticks in compiled chunks; ``mujoco_ve``: the driver of a MuJoCo scene as the VE of Sec. IV (between
-VE updates the device's chunks, at each update MuJoCo in Python; ``mujoco`` imported lazily).  May import pspm.core,
-pspm.dynamics, pspm.network, pspm.scenarios, pspm.analysis (never plotting or the CLI).
+``model``: the run's parameters as compiled records (``Model``, ``Channel``).  ``engine``: the
+compiled tick loop, one source for every method of ``pspm.coupling``.  ``run``: config ->
+records -> ``Result``.  ``output``: the run directory contract (summary.json, servo.csv,
+events.csv, packets.csv).  ``device``: the haptic device's ticks in compiled chunks;
+``mujoco_ve``: the driver of a MuJoCo scene as the VE of Sec. IV (between VE updates the device's
+chunks, at each update MuJoCo in Python; ``mujoco`` imported lazily).  May import pspm.core,
+pspm.coupling, pspm.dynamics, pspm.network, pspm.haptics, pspm.scenarios, pspm.analysis (never
+plotting or the CLI).
 """
 from pspm.sim.run import Result, simulate
 
