@@ -201,6 +201,20 @@ def test_compare_run_directories(compared):
         own = {"pspm": "events.csv", "pd": "events.csv", "tdpa": "tdpa.csv", "wave": "wave.csv", "tank": "tank.csv"}
         assert (d / own[m]).is_file()
         assert summ["metrics"]["compare"]["method"] == m
+        # coordination after each release after the first grasp, in order: |x1 - x2| at its end
+        t = data[:, 0]
+        dist = np.abs(data[:, h.index("x1")] - data[:, h.index("x2")])
+        want, t0 = [], 0.0
+        for ph in summ["config"]["operator"]["phases"]:
+            if ph["kind"] == "release" and 0.0 < t0 < t[-1]:
+                want.append(dist[np.flatnonzero(t <= min(ph["until"], t[-1]))[-1]])
+            t0 = ph["until"]
+        got = summ["metrics"]["compare"]["coordination_each"]
+        assert len(want) >= 1 and got == pytest.approx(want, rel=1e-9, abs=1e-15)
+        assert summ["metrics"]["compare"]["coordination"] == max(got)
+    head = rows[0].split(",")
+    each = [r.split(",")[head.index("coordination_each")] for r in rows[1:]]
+    assert all(len(e.split(";")) >= 1 and float(e.split(";")[0]) >= 0 for e in each)
 
 
 def test_pspm_through_compare_is_pspm_run(compared, tmp_path):

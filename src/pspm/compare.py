@@ -103,6 +103,8 @@ def _fmt(v, unit):
         return "-"
     if isinstance(v, str):
         return v
+    if isinstance(v, (list, tuple)):
+        return "; ".join(_fmt(q, unit) for q in v)
     scale = {"m": (1e3, "mm"), "us": (1.0, "us"), "s": (1.0, "s"), "N": (1.0, "N"), "J": (1e3, "mJ")}.get(unit)
     if scale is None:
         return f"{v:.3g}"
@@ -122,6 +124,16 @@ def table_markdown(rows, *, title=None):
     return "\n".join(lines)
 
 
+def _csv_value(v):
+    if v is None:
+        return ""
+    if isinstance(v, str):
+        return v
+    if isinstance(v, (list, tuple)):
+        return ";".join("" if q is None else f"{q:.12g}" for q in v)
+    return f"{v:.12g}"
+
+
 def write_table_csv(path, rows):
     """``compare.csv``: a header of ``analysis.compare.COLUMNS`` (SI units), a row per method
     (empty: undefined)."""
@@ -136,8 +148,7 @@ def write_table_csv(path, rows):
         w = csv.writer(fh)
         w.writerow([c for c, _, _ in COLUMNS])
         for r in rows:
-            w.writerow(["" if r[c] is None else (r[c] if isinstance(r[c], str) else f"{r[c]:.12g}")
-                        for c, _, _ in COLUMNS])
+            w.writerow([_csv_value(r[c]) for c, _, _ in COLUMNS])
     os.replace(tmp, path)
 
 

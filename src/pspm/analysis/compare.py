@@ -21,6 +21,8 @@ COLUMNS = (
     ("tracking_max", "m", "max of |x1 - x2| in free motion"),
     ("force_error_rms", "N", "RMS of |f1 + (K1/K2) f2| in steady contact (both still, operator grasping)"),
     ("coordination", "m", "largest |x1 - x2| at the end of a release (after the first grasp)"),
+    ("coordination_each", "m", "|x1 - x2| at the end of each release after the first grasp, in order "
+     "(';'-separated)"),
     ("settling_time", "s", "from the start of the final release until both stay within 1 mm of their final "
      "positions (None: not settled 1 s before the end)"),
     ("tail_peak_to_peak", "m", "largest peak-to-peak of x1, x2 over the last 2 s"),
@@ -179,6 +181,7 @@ def compare_metrics(res, *, cost_per_tick_us=None):
         "tracking_max": fin(d[free].max()) if free.any() else None,
         "force_error_rms": fin(np.sqrt(np.mean(ferr[contact] ** 2))) if contact.sum() >= 10 else None,
         "coordination": fin(max(coord)) if coord else None,
+        "coordination_each": [fin(c) for c in coord] if coord else None,
         "settling_time": settling_time(res),
         "tail_peak_to_peak": fin(pp),
         "chatter_rms": fin(chatter(applied_force(res, 0)[:, 0], 1.0 / cfg["servo_rate"])),
