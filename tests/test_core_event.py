@@ -143,3 +143,21 @@ def test_charge_due():
     assert charge_due(SAMPLING_HELD, -1e-9, 0.0) and charge_due(SAMPLING_HELD, 1.0, 1e-9)
     assert not charge_due(SAMPLING_HELD, 0.0, 0.0) and not charge_due(SAMPLING_HELD, 1.0, 0.0)
     assert not charge_due(SAMPLING_CONTINUOUS, -1.0, 0.0) and charge_due(SAMPLING_CONTINUOUS, -1.0, 1e-9)
+
+
+# -- the D_min bounds (5) with a reading error: never more than the true motion can prove -------
+def test_dmin_bounds_shrink_each_axis_by_two_reading_errors():
+    """(5) and the samples bound use the displacement read less 2 eps per axis, and nothing where
+    the motion read is within 2 eps (it may be none at all)."""
+    from pspm.core.pspm import dmin_range, interval_track
+
+    B, eps, dt = np.array([5.0, 2.0]), np.array([1e-4, 5e-5]), 0.004
+    xmax, xmin = np.array([0.0105, 0.002]), np.array([0.01, 0.00195])      # ranges 5e-4 and 5e-5 < 2 eps
+    assert dmin_range(B, xmax, xmin, dt, eps) == pytest.approx(5.0 * (5e-4 - 2e-4) ** 2 / dt, rel=1e-12)
+    assert dmin_range(B, xmax, xmin, dt, np.zeros(2)) == pytest.approx(
+        (5.0 * 5e-4 ** 2 + 2.0 * 5e-5 ** 2) / dt, rel=1e-12)
+    hi, lo = np.array([0.0, 0.0]), np.array([0.0, 0.0])
+    s = interval_track(np.array([3e-4, -8e-5]), np.zeros(2), B, dt, hi, lo, eps)
+    assert s == pytest.approx(5.0 * (3e-4 - 2e-4) ** 2 / dt, rel=1e-12)              # axis 1: |dx| < 2 eps
+    assert list(hi) == [3e-4, 0.0] and list(lo) == [0.0, -8e-5]
+    assert interval_track(np.array([1e-4, 0.0]), np.zeros(2), B, dt, hi, lo, eps) == 0.0

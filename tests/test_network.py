@@ -343,3 +343,15 @@ def test_a_copy_never_arrives_on_its_send_tick():
                             delay_spec=spec, loss=0.0, duplicate=0.0, send_times=send)
         sent_at = sch.seq * 0.005 if send is None else send[sch.seq]
         np.testing.assert_array_equal(sch.tick, np.ceil(sent_at / Ts - 1e-9).astype(np.int64) + 1)
+
+
+def test_copies_arriving_after_the_run_are_the_late_ones():
+    from pspm.network.channel import make_schedule
+
+    spec = {"kind": "uniform", "min": 0.1, "max": 0.7}
+    sch = make_schedule(np.random.default_rng(4), n_sent=400, period=0.005, Ts=1e-3, n_ticks=2000, delay_spec=spec,
+                        loss=0.2, duplicate=0.3)
+    assert len(sch.late_seq) > 20 and np.all(sch.tick < 2000)
+    # a late copy: sent, not lost, after the end (its send time plus its delay beyond the last tick)
+    assert np.all(sch.late_seq * 0.005 + sch.late_delay > 1.999 - 1e-9)
+    assert len(sch.seq) + len(sch.late_seq) + sch.n_lost >= 400

@@ -84,6 +84,11 @@ def test_control_law_and_held_dissipation_from_the_logs(enc, dmin):
         d = max(np.ptp(seg) - 2 * enc, 0.0)
         assert ev["Dmin_range"][k] == pytest.approx(B * d * d / (sv["t"][tick[k]] - sv["t"][start[k]]), rel=1e-9,
                                                     abs=1e-18)
+    # the samples bound over each interval: sum B (|dx| - 2 eps)_+^2 / dt of its ticks
+    terms = B * np.maximum(np.abs(np.diff(x)) - 2 * enc, 0.0) ** 2 / np.diff(sv["t"])
+    S = np.concatenate([[0.0], np.cumsum(terms)])
+    np.testing.assert_allclose(ev["Dmin_samples"], np.diff(np.concatenate([[0.0], S[tick]])), rtol=1e-9,
+                               atol=1e-15)
     est = ev["Dmin_samples"] if dmin == "samples" else ev["Dmin_range"]
     H = ev["Dmin_held"]
     D = np.where(H >= 0.0, np.minimum(est, H), 0.0)
