@@ -269,3 +269,13 @@ def test_measured_update_intervals_in_real_time_only(tmp_path, capsys):
     assert len(T) > 10 and T.min() >= 0.002 - 1e-12 and T.max() <= 0.050 + 1e-12
     t = ve[:, hdr.index("t")]
     assert np.all(np.diff(t) >= T[:-1] - 1e-9)        # the next update no sooner than T_k after
+
+
+def test_reproduce_says_when_it_left_the_mujoco_scenes_out(monkeypatch):
+    import pspm.reproduce as r
+
+    monkeypatch.setattr(r, "HAVE_MUJOCO", False)
+    lines = r._mujoco_section({}, ())
+    assert any("Left out" in q and "pspm[mujoco]" in q for q in lines)
+    monkeypatch.setattr(r, "HAVE_MUJOCO", True)
+    assert r._mujoco_section({}, ()) == []

@@ -474,7 +474,8 @@ def _mujoco_section(runs, names):
     """The MuJoCo VE's energy audit per scene, as a table."""
     mj = [n for n in (*MUJOCO_SCENARIOS, "mj-wall@push", "mj-wall@push-off", "mj-box@charge") if n in runs]
     if not mj:
-        return []
+        return [] if HAVE_MUJOCO else ["", "## A MuJoCo scene as the VE", "",
+                                       "Left out: MuJoCo is not installed (`pip install 'pspm[mujoco]'`)."]
     lines = ["", "## A MuJoCo scene as the VE: the energy audit", "",
              "Per VE step k, G_k = E_w(t_k + T_k) - E_w(t_k) - W_k: the change of MuJoCo's energy of the world "
              "(kinetic + potential, `mjENBL_ENERGY`) less the coupling's work on it.  G_k > 0 is energy the "
