@@ -28,8 +28,7 @@ import numpy as np
 
 from pspm.core.pspm import event as pspm_event
 from pspm.core.sampled import SAMPLING_HELD, harvest
-from pspm.network.channel import ACCEPT
-from pspm.runtime.side import HOLD_MAX, RECV_BUDGET, SPIN, Side
+from pspm.runtime.side import RECV_BUDGET, SPIN, Side
 from pspm.sim.mujoco_ve import import_mujoco, load_scene, proxy_state, world_energy, world_step
 from pspm.sim.output import VE_AXES, VE_WORLD, axis_names, write_csv
 from pspm.sim.run import ve_intervals
@@ -123,20 +122,8 @@ class MujocoVESide(Side):
             # a tenth of the update's interval to receive (a servo period's tenth is too short for ~T_k / period
             # datagrams), at most BURST datagrams
             self._drain(now, budget=RECV_BUDGET * T_draw[k])
-            got = False
-            keep = []
-            for pkt in self.pending:
-                if t < pkt.t_send < t + HOLD_MAX:
-                    keep.append(pkt)
-                    continue
-                code, credit = self.receiver.offer(pkt)
-                self.ledger.carry(credit)
-                pend_in += credit
-                if code == ACCEPT:
-                    ylatest[:] = pkt.x
-                    got = True
-                    self.accept_t = (self.accept_t[0] if self.accept_t else t, t)
-            self.pending = keep
+            got, credit = self._take_due(t, ylatest)
+            pend_in += credit
             started = started or got
             if started:
                 Dmin, charge = harvest(SAMPLING_HELD, max(H, 0.0), H, self.debt)

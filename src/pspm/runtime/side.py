@@ -376,6 +376,24 @@ class Side:
                 self.pending.append(pkt)
         self.budget_hits += 1
 
+    def _take_due(self, t, ylatest):
+        """Offer the receiver rule every held packet sent by ``t`` [s] (the others keep waiting):
+        (whether one was accepted, its position then in ``ylatest``; the energy credited [J])."""
+        got, credit_sum, keep = False, 0.0, []
+        for pkt in self.pending:
+            if t < pkt.t_send < t + HOLD_MAX:
+                keep.append(pkt)
+                continue
+            code, credit = self.receiver.offer(pkt)
+            self.ledger.carry(credit)
+            credit_sum += credit
+            if code == ACCEPT:
+                ylatest[:] = pkt.x
+                got = True
+                self.accept_t = (self.accept_t[0] if self.accept_t else t, t)
+        self.pending = keep
+        return got, credit_sum
+
     def _sendraw(self, data, control=False):
         try:
             self.sock.send(data)
@@ -464,20 +482,8 @@ class Side:
             x_prev[:] = x
             # -- receive: packets due by this tick's time (causality on the shared host clock)
             self._drain(now)
-            got = False
-            keep = []
-            for pkt in self.pending:
-                if t < pkt.t_send < t + HOLD_MAX:
-                    keep.append(pkt)
-                    continue
-                code, credit = self.receiver.offer(pkt)
-                self.ledger.carry(credit)
-                pend_in += credit
-                if code == ACCEPT:
-                    ylatest[:] = pkt.x
-                    got = True
-                    self.accept_t = (self.accept_t[0] if self.accept_t else t, t)
-            self.pending = keep
+            got, credit = self._take_due(t, ylatest)
+            pend_in += credit
             if got:
                 if self.iir and not started:
                     z[:] = x0
