@@ -60,6 +60,9 @@ BAD = [
     ("scenario = 'contact'\n[criteria]\nband = -1.0\n[axes]\n'master.K' = [1.0]", "criteria.band"),
     ("scenario = 'contact'\n[plot]\nx = 'master.B'\n[axes]\n'master.K' = [1.0]", "plot.x"),
     ("scenario = 'contact'\n[axes]\n'master.K' = [1.0", "invalid TOML"),
+    # a key of a method's own table, the method not run
+    ("scenario = 'contact'\n[set]\n'tdpa.reserve' = 0.1\n[axes]\n'master.K' = [1.0]", "set.tdpa.reserve"),
+    ("scenario = 'contact'\nmethods = ['pspm', 'tank']\n[axes]\n'wave.b' = [1.0, 2.0]", "axes.wave.b"),
     # values valid as TOML but not as configs: named with the point by the per-run validation
     ("scenario = 'contact'\n[axes]\n'master.K' = [50.0, -1.0]", "master.K: must be > 0"),
     ("scenario = 'contact'\n[axes]\n'network.delay.max' = { lo = 0.0, hi = 1.0, n = 3 }", "network.delay.max"),

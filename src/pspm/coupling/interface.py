@@ -58,6 +58,12 @@ def log_values(md, P, S, s, r, y, ybar):
     raise NotImplementedError("compiled code only")
 
 
+def packet_energy(md, P, S, s, q):
+    """The energy [J] packet q of side s carries that leaves the channel if it is lost
+    (per-packet methods: pspm, pd, tank; 0 for the others)."""
+    raise NotImplementedError("compiled code only")
+
+
 def ve_event(md, P, S, tk, got, q, x, log):
     """Haptic mode (PSPM only): the proxy's event at its update t_k."""
     raise NotImplementedError("compiled code only")
@@ -133,6 +139,18 @@ def _log_values(md, P, S, s, r, y, ybar):
 
     def impl(md, P, S, s, r, y, ybar):
         return f(md, P, S, s, r, y, ybar)
+    return impl
+
+
+@overload(packet_energy, inline="always")
+def _packet_energy(md, P, S, s, q):
+    f = getattr(_mod(P), "packet_energy", None)
+    if f is None:
+        def impl(md, P, S, s, q):
+            return 0.0
+        return impl
+    def impl(md, P, S, s, q):
+        return f(md, P, S, s, q)
     return impl
 
 

@@ -174,6 +174,12 @@ def send(md, P, S, s, q, xpos):
 
 
 @hook
+def packet_energy(md, P, S, s, q):
+    """dE_x carried by packet q of side s [J] (lost with it if no copy arrives)."""
+    return S.sent_dE[s, q]
+
+
+@hook
 def after_tick(md, P, S, s, diss, x0, x1, tau, u, fcb):
     """After the plant: the continuous damping dissipation (for the log), the reading-error bound
     of the change of force ``fcb`` [J], and (continuous sampling only) the work a saturated

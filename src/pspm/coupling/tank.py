@@ -114,6 +114,12 @@ def on_tick(md, P, S, s, it, t, got, q, r, vr, r_prev, tau_app, tau, log):
 
 
 @hook
+def packet_energy(md, P, S, s, q):
+    """The tank energy packet q of side s carries [J] (lost with it if no copy arrives)."""
+    return S.sent_dH[s, q]
+
+
+@hook
 def send(md, P, S, s, q, xpos):
     """Packet q: the position read and a share of the tank above H_d [J]."""
     copy(S.sent_x[s, q], xpos)

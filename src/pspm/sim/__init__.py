@@ -2,13 +2,14 @@
 
 ``model``: the run's parameters as compiled records (``Model``, ``Channel``).  ``engine``: the
 compiled tick loop, one source for every method of ``pspm.coupling``.  ``run``: config ->
-records -> ``Result``.  ``output``: the run directory contract (summary.json, servo.csv,
+records -> ``Result`` (``measure``: the same run without logs, folded into the row metrics of a
+sweep by ``online``).  ``output``: the run directory contract (summary.json, servo.csv,
 events.csv, packets.csv).  ``device``: the haptic device's ticks in compiled chunks;
 ``mujoco_ve``: the driver of a MuJoCo scene as the VE of Sec. IV (between VE updates the device's
 chunks, at each update MuJoCo in Python; ``mujoco`` imported lazily).  May import pspm.core,
 pspm.coupling, pspm.dynamics, pspm.network, pspm.haptics, pspm.scenarios, pspm.analysis (never
 plotting or the CLI).
 """
-from pspm.sim.run import Result, simulate
+from pspm.sim.run import Folded, Result, measure, simulate
 
-__all__ = ["Result", "simulate"]
+__all__ = ["Folded", "Result", "measure", "simulate"]

@@ -44,6 +44,24 @@ from pspm.dynamics.robots import kinetic_energy
 from pspm.dynamics.sensor import read_encoder
 from pspm.haptics.integrator import step_dissipation, ve_step
 from pspm.network.channel import ACCEPT, DUPLICATE, classify
+from pspm.sim.online import (
+    F_EMIN,
+    F_EXCESS,
+    F_FINAL_D,
+    F_FLIGHT,
+    F_FLIGHT_MAX,
+    F_KE,
+    F_LOST,
+    F_MARGIN,
+    F_TRACK,
+    F_V0,
+    F_VMAX,
+    G_FINITE,
+    G_ON,
+    G_SPRING,
+    make_acc,
+    push_row,
+)
 
 # per-direction counters
 ST_ARRIVED, ST_ACCEPTED, ST_STALE, ST_DUP, ST_FIRST, ST_LAST = range(6)
@@ -143,6 +161,71 @@ def make_logs(md, log):
                 np.zeros((nK, 3)), np.zeros((nK, 6, n)))
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _track(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
+    """Fold servo row ``it`` (t [s]) of both sides into the accumulators ``A`` (``sim.online``):
+    the stored energy V, the port work W, the energy in flight, |x1 - x2|, finiteness, the
+    positions' stacks and extremes; the same quantities, in the same order of operations per row,
+    as ``analysis.metrics.passivity_series`` (pspm, pd) or ``analysis.compare.passivity``."""
+    f = A.f
+    n = x.shape[1]
+    last = it == md.n_ticks - 1
+    fin = A.flags[G_FINITE]
+    net = 0.0
+    tv0 = 0.0; tv1 = 0.0; ke0 = 0.0; ke1 = 0.0; st0 = 0.0; st1 = 0.0
+    for s in range(2):
+        E, Sv, Ni, No = method.log_values(md, P, S, s, r[s], y, ybar)
+        ke = kinetic_energy(md.model[s], md.mp[s], x[s], v[s], M)
+        q = 0.0
+        for i in range(n):
+            d = x[s, i] - ybar[i]
+            q += md.K[s, i] * d * d
+            if not (np.isfinite(x[s, i]) and np.isfinite(v[s, i])):
+                fin = False
+        if not np.isfinite(E):
+            fin = False
+        tv = ke + 0.5 * q + E
+        if s == 0:
+            tv0 = tv; ke0 = ke; st0 = Sv
+        else:
+            tv1 = tv; ke1 = ke; st1 = Sv
+        net += No - Ni
+        if E < f[F_EMIN + s]:
+            f[F_EMIN + s] = E
+        if last:
+            f[F_KE + s] = ke
+        push_row(A, s, it, t, x[s], last)
+    A.flags[G_FINITE] = fin
+    F = net - f[F_LOST]
+    if A.flags[G_SPRING]:
+        V = F
+        V += tv0
+        V += tv1
+    else:
+        V = (ke0 + ke1) + (st0 + st1) + F
+    W = Wc[0] + Wc[1]
+    if it == 0:
+        f[F_V0] = V
+    m = f[F_V0] + W - V
+    if m < f[F_MARGIN]:
+        f[F_MARGIN] = m
+    e = V - f[F_V0] - W
+    if e > f[F_EXCESS]:
+        f[F_EXCESS] = e
+    if V > f[F_VMAX]:
+        f[F_VMAX] = V
+    if F > f[F_FLIGHT_MAX]:
+        f[F_FLIGHT_MAX] = F
+    f[F_FLIGHT] = F
+    d2 = 0.0
+    for i in range(n):
+        d = x[0, i] - x[1, i]
+        d2 += d * d
+    f[F_TRACK] += d2
+    if last:
+        f[F_FINAL_D] = np.sqrt(d2)
+
+
 @njit(cache=True)
 def run_loop(md, ch, P, log):
     """Simulate the two sides for ``md.n_ticks`` servo ticks of ``md.Ts`` [s] with a method.
@@ -174,16 +257,49 @@ def run_loop(md, ch, P, log):
     lg = make_logs(md, log)
     S = method.make_state(md, P, ch.n_sent, log)
     D = make_data(md, ch)
-    n_ve = _ticks(md, ch, P, S, D, lg, log)
+    A = make_acc(md, np.zeros((2, 1), np.bool_), False, False)
+    n_ve = _ticks(md, ch, P, S, D, lg, log, A)
     return lg, S, D.stats, D.sat, n_ve
+
+
+@njit(cache=True)
+def run_metrics(md, ch, P, lost, spring):
+    """Simulate like ``run_loop`` without logs, folding every servo row into the accumulators of
+    ``sim.online`` (teleoperation mode).
+
+    Parameters
+    ----------
+    md, ch, P :
+        As ``run_loop``.
+    lost : ndarray of bool, shape (2, m)
+        Packet q of side s has no copy that arrives (``sim.online.make_acc``).
+    spring : bool
+        The stored energy of pspm and pd (coupling spring on the true positions + E); else the
+        method's storage S.
+
+    Returns
+    -------
+    S : namedtuple
+        The method's final ``State``.
+    stats, sat :
+        As ``run_loop``.
+    A : sim.online.Acc
+    """
+    lg = make_logs(md, False)
+    S = method.make_state(md, P, ch.n_sent, False)
+    D = make_data(md, ch)
+    A = make_acc(md, lost, spring, True)
+    _ticks(md, ch, P, S, D, lg, False, A)
+    return S, D.stats, D.sat, A
 
 
 # Without the reference-counting runtime: every array here is owned by run_loop, and the hooks
 # are inlined; with it, numba counts a reference to each array of each record at each inlined
 # hook, and the loop spends most of its time doing so (see coupling._util).
 @njit(cache=True, error_model="numpy", _nrt=False)
-def _ticks(md, ch, P, S, D, lg, log):
-    """The tick loop of ``run_loop`` on allocated state; returns the VE steps logged."""
+def _ticks(md, ch, P, S, D, lg, log, A):
+    """The tick loop of ``run_loop`` on allocated state (``A``: the accumulators of ``run_metrics``,
+    used if ``A.flags[G_ON]``); returns the VE steps logged."""
     n = md.x0.shape[1]
     n_ticks = md.n_ticks
     Ts = md.Ts
@@ -206,6 +322,7 @@ def _ticks(md, ch, P, S, D, lg, log):
                                                              md.ph_freq, md.ph_force)
     w_on, w_axis, w_side, w_x, w_K, w_B = md.w_on, md.w_axis, md.w_side, md.w_x, md.w_K, md.w_B
     n_arr, arr_tick, n_sent = ch.n_arr, ch.arr_tick, ch.n_sent
+    track = A.flags[G_ON] and not haptic
 
     for it in range(n_ticks):
         t = it * Ts
@@ -261,6 +378,8 @@ def _ticks(md, ch, P, S, D, lg, log):
                 q = it // period_ticks
                 if q < n_sent[s]:
                     method.send(md, P, S, s, q, r[s])
+                    if track and A.lost[s, q]:
+                        A.f[F_LOST] += method.packet_energy(md, P, S, s, q)
             # 5. actuate: saturated by the actuator, held until the next tick
             clipped = False
             flim = flim_a[s]
@@ -299,6 +418,8 @@ def _ticks(md, ch, P, S, D, lg, log):
                 lg.S[s, it] = Sv; lg.Nin[s, it] = Ni; lg.Nout[s, it] = No
                 copy(lg.xr[s, it], r[s]); copy(lg.vr[s, it], vr[s])
                 lg.ke[s, it] = kinetic_energy(model[s], mpar[s], x[s], v[s], Msc)
+        if track:
+            _track(md, P, S, A, it, t, x, v, r, yl, ybl, Msc, Wc)
         # -- plants over the tick, the applied control held (zero-order hold)
         for s in range(2):
             if haptic and s == 1:

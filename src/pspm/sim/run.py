@@ -148,6 +148,57 @@ def simulate(cfg, method=None):
                   accounting=acct, method=method, method_log=mlog)
 
 
+def lost_packets(sch):
+    """(2, m) bool: packet q of side s has no copy the channel delivers (one arriving after the
+    end counts as delivered: its energy is in flight, as ``packet_table``)."""
+    m = max(1, max(int(sc.n_sent) for sc in sch))
+    lost = np.zeros((2, m), np.bool_)
+    for d, sc in enumerate(sch):
+        cseq = np.concatenate([sc.seq, sc.late_seq]).astype(np.int64)
+        lost[d, :sc.n_sent] = np.bincount(cseq, minlength=sc.n_sent)[:sc.n_sent] == 0
+    return lost
+
+
+@dataclass
+class Folded:
+    """Outcome of a run without logs (``measure``): the accumulators of ``sim.online``.
+
+    Attributes
+    ----------
+    config : dict
+    method : str
+    acc : sim.online.Acc
+        The folded servo rows.
+    saturated_ticks : list of int
+    n_ticks : int
+    Ts : float
+        Servo period [s].
+    """
+
+    config: dict
+    method: str
+    acc: object
+    saturated_ticks: list
+    n_ticks: int
+    Ts: float
+
+
+def measure(cfg, method=None):
+    """Simulate a resolved teleoperation config without per-tick logs, folding every servo row
+    into the row metrics' accumulators (``sim.online``, ``engine.run_metrics``); returns a
+    ``Folded``."""
+    from pspm.scenarios import ConfigError
+
+    if cfg["mode"] != "teleop":
+        raise ConfigError(f"mode: {cfg['mode']!r} runs with logs only (pspm.sim.simulate); measure() folds "
+                          f"teleoperation runs")
+    name = method_of(cfg, method)
+    (md, ch, P), sch = prepare(cfg, name)
+    S, stats, sat, A = engine.run_metrics(md, ch, P, lost_packets(sch), METHODS[name].module == "pspm")
+    return Folded(config=cfg, method=name, acc=A, saturated_ticks=[int(q) for q in sat], n_ticks=md.n_ticks,
+                  Ts=md.Ts)
+
+
 def _no_events(n):
     z = np.zeros(0)
     out = {k: z for k in ("t", "E_prev", "dEy", "Dmin_prev", "dP", "E", "dEx", "dEd", "Dmin_range",

@@ -1,9 +1,11 @@
 """One sweep run to one row of metrics: ``run_point`` and the row metrics (``ROW_METRICS``).
 
-``run_point`` is the only place a sweep simulates and measures: today it calls the full
-simulator (``pspm.sim.simulate``, with per-tick logs) and ``pspm.analysis.compute_metrics``, and
-derives the sweep's own metrics from the ``Result`` arrays.  A faster no-log path can replace its
-body without touching the rest of the sweep.
+``run_point`` is the only place a sweep simulates and measures.  A teleoperation run whose
+metrics are all in ``ONLINE`` runs without per-tick logs: the compiled loop folds each servo row
+into the accumulators of ``pspm.sim.online`` (``pspm.sim.measure``) and the row is read off them.
+Any other run (haptic mode, a MuJoCo VE, or a metric that needs the event log) is simulated with
+its logs (``pspm.sim.simulate``) and measured by ``pspm.analysis`` from the ``Result``.  Both give
+the same values to round-off (tested); ``run_point(..., folded=False)`` forces the logged path.
 
 Row metrics (units SI):
 
@@ -15,8 +17,10 @@ Row metrics (units SI):
   seconds before its end (no sustained oscillation, drift or divergence over the final ``hold``
   seconds: every axis of both sides within ``band`` of its final position).
 - ``passive`` (bool): ``passivity_margin >= -passive_tol``.
-- ``passivity_margin`` [J]: ``compute_metrics``' min over t of V(0) + W(t) - V(t) (haptic mode:
-  with the proxy's energy at its update times; >= 0 implies the hybrid passivity (8)).
+- ``passivity_margin`` [J]: min over t of V(0) + W(t) - V(t): for pspm and pd
+  ``compute_metrics``' (haptic mode: with the proxy's energy at its update times; >= 0 implies
+  the hybrid passivity (8)), for the other methods ``pspm compare``'s (``analysis.compare``: V
+  with the method's own storage S).
 - ``tracking_rms`` [m]: RMS over the servo ticks of |x1(t) - x2(t)| (master/device vs
   slave/proxy position, Euclidean over the axes).
 - the scalar metrics of ``compute_metrics`` listed in ``PASSTHROUGH`` (NaN where it gives None).
@@ -53,6 +57,9 @@ class RowMetric:
     fn : callable
         ``fn(res, metrics, criteria) -> value`` of a ``Result``, its ``compute_metrics`` dict and
         the criteria dict.
+    folded : callable or None
+        ``folded(fo, criteria) -> value`` of a ``pspm.sim.Folded`` (a run without logs); None:
+        the metric needs the logs.
     """
 
     name: str
@@ -60,6 +67,7 @@ class RowMetric:
     unit: str
     doc: str
     fn: object
+    folded: object = None
 
 
 def _final_phase_start(cfg):
@@ -120,6 +128,89 @@ def passive(res, metrics, criteria):
     return bool(pm is not None and pm >= -criteria["passive_tol"])
 
 
+def _folded_settled_at(fo, criteria):
+    """``_settled_at`` of a run without logs (NaN if some state was not finite)."""
+    from pspm.sim.online import G_FINITE, last_outside
+
+    A = fo.acc
+    if not A.flags[G_FINITE]:
+        return math.nan
+    last = int(last_outside(A, float(criteria["band"])))
+    return 0.0 if last < 0 else min(last + 1, fo.n_ticks - 1) * fo.Ts
+
+
+def _t_end(fo):
+    return (fo.n_ticks - 1) * fo.Ts
+
+
+def folded_stable(fo, criteria):
+    return bool(_folded_settled_at(fo, criteria) <= _t_end(fo) - criteria["hold"])
+
+
+def folded_settling_time(fo, criteria):
+    ts = _folded_settled_at(fo, criteria)
+    if not ts <= _t_end(fo) - criteria["hold"]:
+        return math.nan
+    return max(0.0, ts - _final_phase_start(fo.config))
+
+
+def _acc(index, offset=0, finite_only=True):
+    """A scalar of the accumulators (NaN when a state was not finite, as numpy's min/max of the
+    logged series would not be defined)."""
+    def fn(fo, criteria):
+        from pspm.sim.online import G_FINITE
+
+        if finite_only and not fo.acc.flags[G_FINITE]:
+            return math.nan
+        return float(fo.acc.f[index + offset])
+    return fn
+
+
+def _folded_passivity_margin(fo, criteria):
+    from pspm.sim.online import F_MARGIN
+
+    return _acc(F_MARGIN)(fo, criteria)
+
+
+def folded_passive(fo, criteria):
+    pm = _folded_passivity_margin(fo, criteria)
+    return bool(pm >= -criteria["passive_tol"])
+
+
+def folded_tracking_rms(fo, criteria):
+    from pspm.sim.online import F_TRACK
+
+    return float(math.sqrt(fo.acc.f[F_TRACK] / fo.n_ticks))
+
+
+def _folded_ptp(s):
+    def fn(fo, criteria):
+        A = fo.acc
+        return float((A.tmax[s] - A.tmin[s]).max())
+    return fn
+
+
+def _folded_sat(s):
+    def fn(fo, criteria):
+        return int(fo.saturated_ticks[s])
+    return fn
+
+
+def _folded(name):
+    """The ``folded`` function of a passthrough metric, or None if it needs the logs."""
+    from pspm.sim import online as o
+
+    table = {"passivity_margin": _acc(o.F_MARGIN), "passivity_excess_max": _acc(o.F_EXCESS),
+             "stored_energy_max": _acc(o.F_VMAX), "energy_in_flight_max": _acc(o.F_FLIGHT_MAX),
+             "energy_in_flight_final": _acc(o.F_FLIGHT), "final_abs_x1_minus_x2": _acc(o.F_FINAL_D)}
+    for s in (0, 1):
+        table[f"E_min{s + 1}"] = _acc(o.F_EMIN, s)
+        table[f"kinetic_energy_final{s + 1}"] = _acc(o.F_KE, s)
+        table[f"saturated_ticks{s + 1}"] = _folded_sat(s)
+        table[f"tail_peak_to_peak{s + 1}"] = _folded_ptp(s)
+    return table.get(name)
+
+
 def _passthrough(name):
     def fn(res, metrics, criteria):
         v = metrics.get(name)
@@ -153,21 +244,32 @@ for _s in (1, 2):
     })
 
 ROW_METRICS = {
-    "stable": RowMetric("stable", "bool", "", "finite and settled `hold` seconds before the end", stable),
-    "passive": RowMetric("passive", "bool", "", "passivity_margin >= -passive_tol", passive),
-    "tracking_rms": RowMetric("tracking_rms", "float", "m", "RMS over the run of |x1 - x2|", tracking_rms),
+    "stable": RowMetric("stable", "bool", "", "finite and settled `hold` seconds before the end", stable,
+                        folded_stable),
+    "passive": RowMetric("passive", "bool", "", "passivity_margin >= -passive_tol", passive, folded_passive),
+    "tracking_rms": RowMetric("tracking_rms", "float", "m", "RMS over the run of |x1 - x2|", tracking_rms,
+                              folded_tracking_rms),
     "settling_time": RowMetric("settling_time", "float", "s",
                                "from the final operator phase's start until both sides stay in the band "
                                "(NaN: unstable)",
-                               settling_time),
-    **{k: RowMetric(k, d, u, doc, _passthrough(k)) for k, (d, u, doc) in PASSTHROUGH.items()},
+                               settling_time, folded_settling_time),
+    **{k: RowMetric(k, d, u, doc, _passthrough(k), _folded(k)) for k, (d, u, doc) in PASSTHROUGH.items()},
 }
+
+#: the metrics a run without logs measures (in the compiled loop: ``pspm.sim.online``)
+ONLINE = tuple(k for k, m in ROW_METRICS.items() if m.folded is not None)
 
 #: the metrics a SPEC keeps when it names none
 DEFAULT_METRICS = ("stable", "passive", "passivity_margin", "tracking_rms", "settling_time")
 
 
-def run_point(cfg, method, metric_names, *, criteria=None):
+def folds(cfg, metric_names):
+    """True if ``run_point`` measures this run without logs (teleoperation mode, the point
+    proxy's engine, every metric in ``ONLINE``)."""
+    return cfg["mode"] == "teleop" and all(ROW_METRICS[m].folded is not None for m in metric_names)
+
+
+def run_point(cfg, method, metric_names, *, criteria=None, folded=True):
     """Simulate one resolved config with one method and measure the row metrics.
 
     Parameters
@@ -180,6 +282,9 @@ def run_point(cfg, method, metric_names, *, criteria=None):
         Keys of ``ROW_METRICS``.
     criteria : dict, optional
         ``band`` [m], ``hold`` [s], ``passive_tol`` [J]; defaults from ``CRITERIA``.
+    folded : bool
+        Measure without logs when the run allows it (``folds``); False: always simulate with
+        the logs and measure the ``Result``.
 
     Returns
     -------
@@ -187,10 +292,11 @@ def run_point(cfg, method, metric_names, *, criteria=None):
         ``{name: value}`` for every name of ``metric_names`` (bool, int or float; NaN where a
         metric is undefined).
     """
-    from pspm.analysis import compute_metrics
-
     crit = {k: v for k, (v, _) in CRITERIA.items()}
     crit.update(criteria or {})
+    if folded and folds(cfg, metric_names):
+        fo = METHODS[method].measure(cfg)
+        return {name: ROW_METRICS[name].folded(fo, crit) for name in metric_names}
     res = METHODS[method].simulate(cfg)
-    m = compute_metrics(res)
+    m = METHODS[method].metrics(res)
     return {name: ROW_METRICS[name].fn(res, m, crit) for name in metric_names}

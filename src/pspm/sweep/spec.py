@@ -4,7 +4,7 @@ A SPEC names a base scenario with fixed overrides, the methods, axes over config
 metrics to keep::
 
     scenario = "contact"   # base scenario (shipped name, or a path relative to the SPEC)
-    methods = ["pspm", "pd"]
+    methods = ["pspm", "pd"]   # any of pspm compare's: pspm, pd, tdpa, wave, tank
     seeds = 2              # runs per point and method, each with its own network seed
     samples = 0            # random draws per grid cell over the axes with a dist
     seed = 0               # root of the sweep's numpy SeedSequence
@@ -16,6 +16,9 @@ metrics to keep::
     "master.K" = { lo = 50.0, hi = 300.0, n = 3, scale = "log" }   # a grid (lin or log)
     "network.loss" = { lo = 0.0, hi = 0.2, dist = "uniform" }      # draws (uniform, loguniform)
     "delay" = { keys = ["network.delay.min", "network.delay.max"], values = [0.0, 0.1] }
+
+A key of a method's own table (``tdpa.*``, ``wave.*``, ``tank.*``) in ``[set]`` or ``[axes]``
+reaches that method's runs only (as ``pspm compare``), and is an error if the method is not run.
 
 Points are the grid's cells (list and grid axes, row-major in the order written) times
 ``samples`` draws; point p's draws come from ``SeedSequence(seed, spawn_key=(p, 0))`` and its
@@ -33,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from pspm.scenarios import SCHEMA, ConfigError, resolve, scenario_path
+from pspm.scenarios.config import METHOD_TABLES
 from pspm.sweep.methods import METHODS
 from pspm.sweep.points import CRITERIA, DEFAULT_METRICS, ROW_METRICS
 
@@ -204,15 +208,18 @@ class SweepSpec:
         return [int(s) for s in ss.generate_state(self.seeds, dtype=np.uint32)]
 
     def overrides(self, values, method):
-        """The overrides of one run: ``set``, then the axes, then the method's."""
+        """The overrides of one run: ``set``, then the axes, then the method's; a key of a method's
+        own table (``tdpa.*``, ``wave.*``, ``tank.*``) reaches that method's runs only."""
         items = list(self.set)
         for a, v in zip(self.axes, values, strict=True):
             items += [(k, v) for k in a.keys]
+        items = [(k, v) for k, v in items if _table_of(k) in (None, METHODS[method].table)]
         return items + list(METHODS[method].overrides)
 
     def base_config(self):
-        """The scenario resolved with ``set`` only (the runs are diffs of it)."""
-        return resolve(self.scenario, list(self.set))
+        """The scenario resolved with the ``set`` keys of no method's table (the runs are diffs
+        of it)."""
+        return resolve(self.scenario, [(k, v) for k, v in self.set if _table_of(k) is None])
 
     def runs(self, base=None):
         """Resolve and validate every run; yields ``Run`` (``ConfigError`` names the point)."""
@@ -223,7 +230,8 @@ class SweepSpec:
             for j, s in enumerate(self.run_seeds(p)):
                 for m in self.methods:
                     try:
-                        cfg = resolve(self.scenario, self.overrides(values, m), seed=s)
+                        cfg = resolve(self.scenario, self.overrides(values, m), seed=s,
+                                      method=METHODS[m].resolve_as())
                     except ConfigError as exc:
                         at = ", ".join(f"{a.name} = {v!r}" for a, v in zip(self.axes, values, strict=True))
                         raise ConfigError(f"point {p} ({at}; method {m}): {exc}") from None
@@ -236,6 +244,11 @@ class SweepSpec:
                 "batch": self.batch, "metrics": list(self.metrics), "set": {k: v for k, v in self.set},
                 "axes": {a.name: a.to_dict() for a in self.axes}, "criteria": dict(self.criteria),
                 "plot": dict(self.plot), "points": self.n_points, "runs": self.n_runs}
+
+
+def _table_of(key):
+    """The method whose own config table holds ``key`` (``tdpa.*``, ...), or None."""
+    return METHOD_TABLES.get(key.split(".", 1)[0])
 
 
 def _flatten(d, prefix=""):
@@ -423,12 +436,20 @@ def parse_spec(data, *, source="<spec>", base_dir="."):
     if len(set(metrics)) != len(metrics):
         raise ConfigError(f"metrics: listed twice in {metrics!r}")
     method_keys = {k for m in methods for k, _ in METHODS[m].overrides}
+    tables = {METHODS[m].table for m in methods}
+
+    def _owned(where, k):
+        owner = _table_of(k)
+        if owner is not None and owner not in tables:
+            raise ConfigError(f"{where}: a key of method {owner!r}, which the sweep does not run (methods: "
+                              f"{', '.join(methods)})")
     st = data.get("set", {})
     if not isinstance(st, dict):
         raise ConfigError("set: expected a table of config keys")
     fixed = []
     for k, v in _flat_set(st):
         _config_key(f"set.{k}", k)
+        _owned(f"set.{k}", k)
         if k in method_keys:
             raise ConfigError(f"set.{k}: set by the methods ({', '.join(methods)})")
         fixed.append((k, v))
@@ -441,6 +462,7 @@ def parse_spec(data, *, source="<spec>", base_dir="."):
         if a.name in ROW_KEYS or a.name in ROW_METRICS:
             raise ConfigError(f"axes.{a.name}: the name is a row column already")
         for k in a.keys:
+            _owned(f"axes.{name}", k)
             if k in method_keys:
                 raise ConfigError(f"axes.{name}: {k!r} is set by the methods ({', '.join(methods)})")
             if k in seen:

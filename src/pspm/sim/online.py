@@ -1,0 +1,121 @@
+"""Row metrics computed inside the compiled loop, without per-tick logs (``pspm sweep``).
+
+A sweep keeps one row of metrics per run, so it has no use for the servo log; the loop instead
+folds each servo row into a few sums (``Acc``) as it goes, and ``engine.run_metrics`` returns
+them.  Each quantity is the one ``pspm.analysis`` computes from the logged ``Result`` (the same
+stored energy, port work, energy in flight and positions, on the same servo rows), to round-off
+(the sums run in time order, numpy's in pairs):
+
+- the passivity margin min over t of V(0) + W(t) - V(t), the excess max V - V(0) - W and max V
+  [J], with V as ``analysis.metrics.passivity_series`` for pspm and pd (kinetic + coupling
+  spring 1/2|x - ybar|_K^2 on the true positions + reservoir E + energy in flight) and as
+  ``analysis.compare.passivity`` for the other methods (kinetic + the method's storage S +
+  energy in flight);
+- the energy in flight [J], its max (from 0) and final value;
+- sum over the rows of |x1 - x2|^2 [m^2] (tracking RMS), the final |x1 - x2| [m];
+- per side: min E [J], kinetic energy at the last row [J], the peak to peak of each axis over
+  the last 2 s [m];
+- whether every x, v, E stayed finite;
+- for the settling time, the exact last row at which some axis was farther than a band from its
+  final position, for any band (``last_outside``): per axis, the stacks of the records from the
+  right of x (the rows whose x exceeds every later one, and those below every later one), kept
+  as the loop goes (amortised O(1) a row).
+
+Teleoperation mode only (the haptic proxy's hybrid storage is logged per VE step); nothing here
+changes what the loop computes.
+"""
+from collections import namedtuple
+
+import numpy as np
+from numba import njit
+
+# scalars of ``Acc.f``
+(F_V0, F_MARGIN, F_EXCESS, F_VMAX, F_LOST, F_FLIGHT, F_FLIGHT_MAX, F_TRACK, F_FINAL_D, F_EMIN, F_KE) = (
+    0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 11)
+N_F = 13
+# flags of ``Acc.flags``: the loop tracks; the storage of pspm/pd (true-x spring + E); every
+# state finite so far
+G_ON, G_SPRING, G_FINITE = range(3)
+
+#: The loop's accumulators: ``f`` (N_F,) scalars (above); ``lost`` (2, m) packet q of side s has
+#: no copy that arrives; ``hi_t, hi_v, lo_t, lo_v`` (2, n, N) the stacks of records from the
+#: right (row index, x) above and below, ``top`` (2, 2, n) their sizes; ``tmin, tmax`` (2, n)
+#: the extremes of x over the last 2 s; ``xf`` (2, n) x at the last row; ``t_tail`` [s] the first
+#: row time of the tail; ``flags`` (3,).
+Acc = namedtuple("Acc", ["f", "lost", "hi_t", "hi_v", "lo_t", "lo_v", "top", "tmin", "tmax", "xf", "t_tail",
+                         "flags"])
+
+
+@njit(cache=True)
+def make_acc(md, lost, spring, track):
+    """Accumulators for a run of ``md.n_ticks`` rows (``track`` False: a 1-row dummy, unused).
+
+    Parameters
+    ----------
+    md : sim.model.Model
+    lost : ndarray of bool, shape (2, m)
+        Packet q of side s is lost (no copy arrives, one after the end included); its energy
+        leaves the channel when it is sent (per-packet methods: ``coupling.interface.packet_energy``).
+    spring : bool
+        V uses the coupling spring on the true positions and E (pspm, pd); else the method's S.
+    track : bool
+    """
+    n = md.x0.shape[1]
+    N = md.n_ticks if track else 1
+    f = np.zeros(N_F)
+    f[F_MARGIN] = np.inf
+    f[F_EXCESS] = -np.inf
+    f[F_VMAX] = -np.inf
+    f[F_EMIN:F_EMIN + 2] = np.inf
+    flags = np.zeros(3, np.bool_)
+    flags[G_ON] = track
+    flags[G_SPRING] = spring
+    flags[G_FINITE] = True
+    return Acc(f=f, lost=lost, hi_t=np.zeros((2, n, N), np.int64), hi_v=np.zeros((2, n, N)),
+               lo_t=np.zeros((2, n, N), np.int64), lo_v=np.zeros((2, n, N)), top=np.zeros((2, 2, n), np.int64),
+               tmin=np.full((2, n), np.inf), tmax=np.full((2, n), -np.inf), xf=np.zeros((2, n)),
+               t_tail=(md.n_ticks - 1) * md.Ts - 2.0, flags=flags)
+
+
+@njit(cache=True, inline="always")
+def push_row(A, s, it, t, x, last):
+    """Fold side s's true position x (n,) [m] at row ``it`` (time t [s]) into the stacks, the
+    tail's extremes and, at the ``last`` row, the final position."""
+    for i in range(x.shape[0]):
+        xi = x[i]
+        k = A.top[s, 0, i]
+        while k > 0 and A.hi_v[s, i, k - 1] <= xi:
+            k -= 1
+        A.hi_v[s, i, k] = xi; A.hi_t[s, i, k] = it
+        A.top[s, 0, i] = k + 1
+        k = A.top[s, 1, i]
+        while k > 0 and A.lo_v[s, i, k - 1] >= xi:
+            k -= 1
+        A.lo_v[s, i, k] = xi; A.lo_t[s, i, k] = it
+        A.top[s, 1, i] = k + 1
+        if t >= A.t_tail:
+            if xi < A.tmin[s, i]:
+                A.tmin[s, i] = xi
+            if xi > A.tmax[s, i]:
+                A.tmax[s, i] = xi
+        if last:
+            A.xf[s, i] = xi
+
+
+@njit(cache=True)
+def last_outside(A, band):
+    """The last row at which some axis of some side was farther than ``band`` [m] from its
+    final position (|x - x_final| > band), or -1 if none."""
+    out = -1
+    for s in range(2):
+        for i in range(A.xf.shape[1]):
+            xf = A.xf[s, i]
+            for k in range(A.top[s, 0, i] - 1, -1, -1):        # latest first; x grows downwards
+                if A.hi_v[s, i, k] - xf > band:
+                    out = max(out, A.hi_t[s, i, k])
+                    break
+            for k in range(A.top[s, 1, i] - 1, -1, -1):
+                if -(A.lo_v[s, i, k] - xf) > band:
+                    out = max(out, A.lo_t[s, i, k])
+                    break
+    return out
