@@ -222,12 +222,34 @@ def test_hand_over_tick_is_the_script_at_each_substep(kind, t0, t1, t, freq):
     without the tremor amp, freq: in its envelope's rise, steady part and fall, and where the
     envelope changes form inside the tick)."""
     from pspm.dynamics import hand_over_tick, hand_reference
+    from pspm.dynamics.interaction import hand_memo
+
     n, nsub, dt = 2, 10, 1e-4
     start, target, amp = np.array([0.01, -0.02]), np.array([0.05, 0.03]), np.array([0.02, 0.01])
     xs, vs = np.zeros((nsub, n)), np.zeros((nsub, n))
-    hand_over_tick(kind, t0, t1, start, target, amp, freq, t, dt, xs, vs)
+    hand_over_tick(kind, t0, t1, start, target, amp, freq, t, dt, xs, vs, hand_memo())
     for k in range(nsub):
         x, v = np.zeros(n), np.zeros(n)
         hand_reference(kind, t0, t1, start, target, amp, freq, t + (k + 0.5) * dt, x, v)
         np.testing.assert_allclose(xs[k], x, rtol=0, atol=1e-15)
         np.testing.assert_allclose(vs[k], v, rtol=1e-11, atol=1e-14)
+
+
+def test_hand_over_tick_memo_changes_nothing():
+    """The memo of the per-substep rotations: the same output, bit for bit, fresh, reused, or
+    left by another phase (another frequency, kind or envelope)."""
+    from pspm.dynamics import hand_over_tick
+    from pspm.dynamics.interaction import hand_memo
+
+    n, nsub, dt = 2, 10, 1e-4
+    start, target, amp = np.array([0.01, -0.02]), np.array([0.05, 0.03]), np.array([0.02, 0.01])
+    cases = [(0, 0.0, 1.0, 0.05, 7.0), (5, 0.0, 1.0, 0.5, 9.5), (1, 0.0, 2.0, 0.5, 0.0), (3, 0.0, 9.0, 1.2, 3.0),
+             (5, 0.0, 0.3, 0.2, 11.0), (0, 0.0, 1.0, 0.9, 7.0)]
+    memo = hand_memo()
+    for _ in range(2):
+        for kind, t0, t1, t, freq in cases:
+            a = np.zeros((2, nsub, n))
+            hand_over_tick(kind, t0, t1, start, target, amp, freq, t, dt, a[0], a[1], hand_memo())
+            b = np.zeros((2, nsub, n))
+            hand_over_tick(kind, t0, t1, start, target, amp, freq, t, dt, b[0], b[1], memo)
+            np.testing.assert_array_equal(a, b)

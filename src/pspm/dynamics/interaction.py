@@ -90,7 +90,7 @@ def _minjerk(t0, t1, t):
     return s * s * s * (10.0 + s * (-15.0 + 6.0 * s)), 30.0 * s * s * (1.0 - s) * (1.0 - s) / T
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def hand_reference(kind, t0, t1, start, target, amp, freq, t, xh, vh):
     """Hand position xh [m] and velocity vh [m/s] (filled, shape (n,)) at time t [s] inside a
     phase [t0, t1] [s] of ``kind`` (``PHASE_KINDS``) from ``start`` (n,) [m] to ``target`` (n,)
@@ -128,11 +128,28 @@ def hand_reference(kind, t0, t1, start, target, amp, freq, t, xh, vh):
                 vh[i] += amp[i] * (de * sn + e * 2.0 * np.pi * freq * c)
 
 
-@njit(cache=True)
-def hand_over_tick(kind, t0, t1, start, target, amp, freq, t, dt, xh_sub, vh_sub):
+def hand_memo():
+    """The ``memo`` of ``hand_over_tick``: empty (NaN keys)."""
+    return np.full(6, np.nan)
+
+
+@njit(cache=True, inline="always")
+def _cos_sin(a, memo, j):
+    """(cos a, sin a), remembered in memo[j:j + 3] under the key a: the per-substep rotation of a
+    phase is the same at every tick of it, so it is computed once (the same values)."""
+    if memo[j] != a:                      # (a NaN key never matches)
+        memo[j] = a
+        memo[j + 1] = np.cos(a)
+        memo[j + 2] = np.sin(a)
+    return memo[j + 1], memo[j + 2]
+
+
+@njit(cache=True, inline="always")
+def hand_over_tick(kind, t0, t1, start, target, amp, freq, t, dt, xh_sub, vh_sub, memo):
     """The hand over one servo tick: it moves on continuously, so its reference is evaluated at
     the midpoint of every physics substep, t + (k + 1/2) dt.  Fills xh_sub, vh_sub (nsub, n)
-    [m, m/s]."""
+    [m, m/s]; ``memo`` (6,) keeps the rotations by one substep between calls (``hand_memo()``
+    to start; any memo gives the same result)."""
     nsub, n = xh_sub.shape
     if kind == 1 and not (t0 < t + 0.5 * dt and t + (nsub - 0.5) * dt < t1):
         kind = -1                          # a move that starts or ends within the tick: in full
@@ -150,11 +167,15 @@ def hand_over_tick(kind, t0, t1, start, target, amp, freq, t, dt, xh_sub, vh_sub
                 return
             om = 2.0 * np.pi * freq
             tau = (t + 0.5 * dt) - t0
-            c, sn, cd, sd = np.cos(om * tau), np.sin(om * tau), np.cos(om * dt), np.sin(om * dt)
+            c, sn = np.cos(om * tau), np.sin(om * tau)
+            cd, sd = _cos_sin(om * dt, memo, 0)
             # the envelope's angle pi tau / r (rising) or pi (T - tau) / r (falling), one substep on
-            ph = np.pi * tau / r if first == 1 else np.pi * ((t1 - t0) - tau) / r
-            ce, se = np.cos(ph), np.sin(ph)
-            cde, sde = np.cos(np.pi * dt / r), (1.0 if first == 1 else -1.0) * np.sin(np.pi * dt / r)
+            ce, se, cde, sde = 1.0, 0.0, 1.0, 0.0
+            if first != 2:                 # rising or falling (steady: e = 1)
+                ph = np.pi * tau / r if first == 1 else np.pi * ((t1 - t0) - tau) / r
+                ce, se = np.cos(ph), np.sin(ph)
+                cde, sde = _cos_sin(np.pi * dt / r, memo, 3)
+                sde = (1.0 if first == 1 else -1.0) * sde
             for k in range(nsub):
                 if first == 2:
                     e, de = 1.0, 0.0
@@ -165,7 +186,8 @@ def hand_over_tick(kind, t0, t1, start, target, amp, freq, t, dt, xh_sub, vh_sub
                     xh_sub[k, i] += amp[i] * e * sn
                     vh_sub[k, i] += amp[i] * (de * sn + e * om * c)
                 c, sn = c * cd - sn * sd, sn * cd + c * sd
-                ce, se = ce * cde - se * sde, se * cde + ce * sde
+                if first != 2:
+                    ce, se = ce * cde - se * sde, se * cde + ce * sde
             return
     if kind == 0 or kind == 2 or kind == 4 or (kind == 1 and t1 <= t0):
         for k in range(nsub):              # a still hand (hold; release and push: unused)
@@ -176,7 +198,8 @@ def hand_over_tick(kind, t0, t1, start, target, amp, freq, t, dt, xh_sub, vh_sub
     if kind == 1:                          # move: w = 1/2 - 1/2 cos(pi s), s = (tau - t0) / T
         T = t1 - t0
         th = np.pi * (t + 0.5 * dt - t0) / T
-        c, sn, cd, sd = np.cos(th), np.sin(th), np.cos(np.pi * dt / T), np.sin(np.pi * dt / T)
+        c, sn = np.cos(th), np.sin(th)
+        cd, sd = _cos_sin(np.pi * dt / T, memo, 0)
         for k in range(nsub):
             for i in range(n):
                 d = target[i] - start[i]
@@ -187,7 +210,8 @@ def hand_over_tick(kind, t0, t1, start, target, amp, freq, t, dt, xh_sub, vh_sub
     if kind == 3:                          # shake: start + amp sin(om (tau - t0))
         om = 2.0 * np.pi * freq
         th = om * (t + 0.5 * dt - t0)
-        c, sn, cd, sd = np.cos(th), np.sin(th), np.cos(om * dt), np.sin(om * dt)
+        c, sn = np.cos(th), np.sin(th)
+        cd, sd = _cos_sin(om * dt, memo, 0)
         for k in range(nsub):
             for i in range(n):
                 xh_sub[k, i] = start[i] + amp[i] * sn
@@ -217,7 +241,7 @@ def wall_force(side, xw, Kw, Bw, x, v):
     return 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def phase_advance(t, ph, ph_t1, ph_kind, ph_target, ph_amp, ph_freq, t0, start, x, xh, vh):
     """Move the operator script to the phase containing time t [s]; returns (ph, t0).
 

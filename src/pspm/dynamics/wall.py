@@ -34,7 +34,7 @@ def wall_potential(x, w_side, w_x, w_K):
     return 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _wall_push(p0, p1, e, w_K, c):
     """Unclamped outward push W [N] of the wall over a step, in penetration coordinates.
 
@@ -52,7 +52,7 @@ def _wall_push(p0, p1, e, w_K, c):
     return 0.5 * w_K * p0 * p0 / (-e) - c * p0               # contact -> free (-e >= p0 > 0)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def wall_step(M2, B2, K2, ybar, x0, v0, T, f_ext, w_side, w_x, w_K, w_B):
     """One step of (7) on the wall's axis, with the wall force solved exactly with the step.
 

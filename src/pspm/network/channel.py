@@ -179,7 +179,7 @@ def make_schedule(rng, *, n_sent, period, Ts, n_ticks, delay_spec, loss, duplica
                     delay=delays[keep][order], n_lost=int(lost.sum()), late_seq=seqs[late], late_delay=delays[late])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def classify(seq, newest, seen):
     """Receiver rule for one arriving copy.
 

@@ -28,6 +28,7 @@ import numpy as np
 from pspm.dynamics.interaction import (
     PUSH,
     RELEASE,
+    hand_memo,
     hand_over_tick,
     hand_reference,
     operator_force,
@@ -111,6 +112,7 @@ class SimDevice:
         self.hand_start = self.x[0].copy()
         self.xh, self.vh, self.push = np.zeros(n), np.zeros(n), np.zeros(n)
         self.xh_sub, self.vh_sub = np.zeros((self.nsub, n)), np.zeros((self.nsub, n))
+        self.hand_memo = hand_memo()
         self.grasp = False
         # operator.mode = "mouse": the hand's reference comes from the dashboard's pointer
         self.hand = MouseHand(cfg) if self.operator and op["mode"] == "mouse" else None
@@ -148,7 +150,7 @@ class SimDevice:
                        freq[self.ph_i], t, self.xh, self.vh)
         if k != RELEASE and k != PUSH:     # the hand through the coming tick
             hand_over_tick(k, self.ph_t0, t1[self.ph_i], self.hand_start, target[self.ph_i], amp[self.ph_i],
-                           freq[self.ph_i], t, self.Ts / self.nsub, self.xh_sub, self.vh_sub)
+                           freq[self.ph_i], t, self.Ts / self.nsub, self.xh_sub, self.vh_sub, self.hand_memo)
         self.grasp = k != RELEASE and k != PUSH
         self.push[:] = force[self.ph_i] if k == PUSH else 0.0
 

@@ -65,7 +65,7 @@ DeviceModel = namedtuple("DeviceModel", (
 #: the device's state, its channel and its logs (mutated in place by ``device_ticks``)
 DeviceData = namedtuple("DeviceData", (
     "x", "v", "tau_app", "vec", "sc", "si", "cnt", "arr_tick", "arr_seq", "seen", "peer_x", "peer_dE",
-    "sent_x", "sent_dE", "xh_sub", "vh_sub", "scratch_n", "Msc",
+    "sent_x", "sent_dE", "xh_sub", "vh_sub", "memo", "scratch_n", "Msc",
     "sx", "sv", "sf", "stau", "sy", "syb", "sxr", "svr", "sE", "ske", "sW", "evf", "evx"))
 
 
@@ -255,7 +255,7 @@ def device_ticks(it0, it1, P, D, n_arr, log):
         grasp = k != RELEASE and k != PUSH
         if grasp:
             hand_over_tick(k, t0, P.ph_t1[ph], start, P.ph_target[ph], P.ph_amp[ph], P.ph_freq[ph], t, dt,
-                           D.xh_sub, D.vh_sub)
+                           D.xh_sub, D.vh_sub, D.memo)
         si[I_GRASP] = 1 if grasp else 0
         for i in range(n):
             push[i] = P.ph_force[ph, i] if k == PUSH else 0.0
@@ -305,6 +305,6 @@ def new_data(n, n_ticks, n_sent, peer_n_sent, arr_tick, arr_seq, x0, nsub, log, 
         x=np.array([x0], float), v=z(1, n), tau_app=z(1, n), vec=vec, sc=z(N_S), si=np.zeros(N_I, np.int64),
         cnt=cnt, arr_tick=at, arr_seq=aq, seen=np.zeros(peer_n_sent + 1, np.bool_), peer_x=z(peer_n_sent + 1, n),
         peer_dE=z(peer_n_sent + 1), sent_x=z(n_sent + 1, n), sent_dE=z(n_sent + 1), xh_sub=z(nsub, n),
-        vh_sub=z(nsub, n), scratch_n=z(5, n), Msc=z(n, n),
+        vh_sub=z(nsub, n), memo=np.full(6, np.nan), scratch_n=z(5, n), Msc=z(n, n),
         sx=z(N, n), sv=z(N, n), sf=z(N, n), stau=z(N, n), sy=z(N, n), syb=z(N, n), sxr=z(N, n), svr=z(N, n),
         sE=z(N), ske=z(N), sW=z(N), evf=z(E, N_EVF), evx=z(E, 4, n))

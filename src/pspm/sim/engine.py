@@ -127,7 +127,7 @@ def _receive(md, ch, P, S, s, limit, it, ptr, newest, seen, stats):
 Data = namedtuple("Data", [
     "seen", "stats", "sat", "x", "v", "r", "vr", "r_prev", "Wc", "has_enc", "newest", "ptr", "tau", "tau_app", "u",
     "f", "push", "nopush", "yl", "ybl", "yb1", "xs0", "F0", "Cd", "vm", "xb", "vb", "Msc", "xh", "vh", "xh_sub",
-    "vh_sub", "start", "fcb", "M2", "xn", "vn", "fk", "zero"])
+    "vh_sub", "start", "fcb", "M2", "xn", "vn", "fk", "zero", "memo"])
 
 
 @njit(cache=True)
@@ -147,7 +147,7 @@ def make_data(md, ch):
         F0=np.zeros(n), Cd=np.zeros(n), vm=np.zeros(n), xb=np.zeros(n), vb=np.zeros(n), Msc=np.zeros((n, n)),
         xh=np.zeros(n), vh=np.zeros(n), xh_sub=np.zeros((md.nsub, n)), vh_sub=np.zeros((md.nsub, n)),
         start=md.x0[md.op_side].copy(), fcb=np.zeros(2), M2=md.mp[1, :n].copy(), xn=md.x0[1].copy(),
-        vn=np.zeros(n), fk=np.zeros(n), zero=np.zeros(n))
+        vn=np.zeros(n), fk=np.zeros(n), zero=np.zeros(n), memo=np.full(6, np.nan))
 
 
 @njit(cache=True)
@@ -309,7 +309,7 @@ def _ticks(md, ch, P, S, D, lg, log, A):
     Wc, has_enc, newest, ptr, tau, tau_app, u, f = D.Wc, D.has_enc, D.newest, D.ptr, D.tau, D.tau_app, D.u, D.f
     push, nopush, yl, ybl, yb1, xs0 = D.push, D.nopush, D.yl, D.ybl, D.yb1, D.xs0
     F0, Cd, vm, xb, vb, Msc, xh, vh = D.F0, D.Cd, D.vm, D.xb, D.vb, D.Msc, D.xh, D.vh
-    xh_sub, vh_sub, start, fcb = D.xh_sub, D.vh_sub, D.start, D.fcb      # the hand through the tick
+    xh_sub, vh_sub, start, fcb, memo = D.xh_sub, D.vh_sub, D.start, D.fcb, D.memo   # the hand through the tick
     # the virtual proxy: state at its latest update t_k (shown until t_{k+1}), and the next one
     M2, xn, vn, fk, zero = D.M2, D.xn, D.vn, D.fk, D.zero
     ph = 0; t0 = 0.0; grasp = False
@@ -400,11 +400,12 @@ def _ticks(md, ch, P, S, D, lg, log, A):
                 ph, t0 = phase_advance(t, ph, ph_t1, ph_kind, ph_target, ph_amp, ph_freq, t0,
                                         start, x[s], xh, vh)
                 kind = ph_kind[ph]
-                hand_reference(kind, t0, ph_t1[ph], start, ph_target[ph], ph_amp[ph], ph_freq[ph],
-                               t, xh, vh)
+                if log:                   # the hand at the tick: for the logged force only
+                    hand_reference(kind, t0, ph_t1[ph], start, ph_target[ph], ph_amp[ph], ph_freq[ph],
+                                   t, xh, vh)
                 if kind != RELEASE and kind != PUSH:
                     hand_over_tick(kind, t0, ph_t1[ph], start, ph_target[ph], ph_amp[ph],
-                                   ph_freq[ph], t, dt, xh_sub, vh_sub)
+                                   ph_freq[ph], t, dt, xh_sub, vh_sub, memo)
                 grasp = kind != RELEASE and kind != PUSH
                 for i in range(n):
                     push[i] = ph_force[ph, i] if kind == PUSH else 0.0
