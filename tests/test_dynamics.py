@@ -253,3 +253,42 @@ def test_hand_over_tick_memo_changes_nothing():
             b = np.zeros((2, nsub, n))
             hand_over_tick(kind, t0, t1, start, target, amp, freq, t, dt, b[0], b[1], memo)
             np.testing.assert_array_equal(a, b)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31), op_side=st.sampled_from([0, 1]), hand=st.booleans(),
+       walls=st.sampled_from([(True, False), (False, True), (True, True), (False, False)]),
+       nsub=st.integers(1, 12), near=st.booleans())
+def test_plant_pair_tick_is_two_plant_ticks_bit_for_bit(seed, op_side, hand, walls, nsub, near):
+    """The interleaved pair of 1-DOF point masses gives exactly what two plant_tick calls give:
+    the same positions, velocities, port work and dissipation, bit for bit (with the hand on
+    either robot or none, a push, walls in or out of contact, any substep count)."""
+    from pspm.dynamics.plant import plant_pair_tick, plant_scratch, plant_tick
+
+    rng = np.random.default_rng(seed)
+    mp = np.zeros((2, 8))
+    mp[:, 0] = rng.uniform(0.05, 2.0, 2)
+    fric, B = rng.uniform(0, 2, (2, 1)), rng.uniform(0, 10, (2, 1))
+    x0 = rng.uniform(-0.01, 0.01, (2, 1)) if near else rng.uniform(-0.2, 0.2, (2, 1))
+    v0 = rng.normal(0, 0.3, (2, 1))
+    tau = rng.normal(0, 5, (2, 1))
+    Kh, Bh = rng.uniform(0, 500, 1), rng.uniform(0, 20, 1)
+    dt = 1e-3 / nsub
+    xh_sub, vh_sub = rng.normal(0, 0.05, (nsub, 1)), rng.normal(0, 0.2, (nsub, 1))
+    push, nopush = rng.normal(0, 2, 1), np.zeros(1)
+    w_on = np.array(walls)
+    w_axis = np.zeros(2, np.int64)
+    w_side, w_x = rng.choice([-1.0, 1.0], 2), rng.uniform(-0.005, 0.005, 2)
+    w_K, w_B = rng.uniform(1e3, 5e4, 2), rng.uniform(0, 50, 2)
+    xa, va = x0.copy(), v0.copy()
+    out = []
+    for s in range(2):
+        out += plant_tick(s, 0, mp, fric, B, xa, va, tau, hand and s == op_side, Kh, Bh, xh_sub, vh_sub,
+                          push if s == op_side else nopush, w_on[s], w_axis[s], w_side[s], w_x[s], w_K[s], w_B[s],
+                          nsub, dt, *plant_scratch(1))
+    xb, vb = x0.copy(), v0.copy()
+    pair = plant_pair_tick(mp, fric, B, xb, vb, tau, hand, Kh, Bh, xh_sub, vh_sub, push, nopush, op_side, w_on,
+                           w_axis, w_side, w_x, w_K, w_B, nsub, dt)
+    np.testing.assert_array_equal(xb, xa)
+    np.testing.assert_array_equal(vb, va)
+    assert tuple(pair) == tuple(out)

@@ -18,7 +18,7 @@ DMIN_RANGE = 0
 DMIN_SAMPLES = 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def spring_energy(x, ybar, K):
     """Spring energy 1/2 |x - ybar|_K^2 [J] of the coupling (2).
 

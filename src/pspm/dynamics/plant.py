@@ -40,6 +40,66 @@ def _axis_substep(m, F0, b, kh, bh, xhi, vhi, inv_free, wall, w_side, w_x, w_K, 
 
 
 @njit(cache=True, inline="always")
+def _axis_setup(s, i, mp, fric, tau, push, hand, Kh, Bh, dt):
+    """The per-tick constants of axis i of a point mass s: (m, b, F, kh, bh, 1 / the free step's
+    effective mass term)."""
+    mi, bi, Fi = mp[s, i], fric[s, i], tau[s, i] + push[i]
+    kh, bh = (Kh[i], Bh[i]) if hand else (0.0, 0.0)
+    inv_free = 1.0 / (2.0 * mi + dt * (bi + bh) + 0.5 * dt * dt * kh)
+    return mi, bi, Fi, kh, bh, inv_free
+
+
+@njit(cache=True, inline="always")
+def _axis_step(k, i, mi, bi, Fi, kh, bh, inv_free, hand, xh_sub, vh_sub, on_wall, w_side, w_x, w_K, w_B, pushi,
+               xi, vi, wk, dd, dt):
+    """Substep k of a point-mass axis: (x1, v1, the port work and the sum of squared mean
+    velocities so far)."""
+    v_old, x_old = vi, xi
+    xhk, vhk = (xh_sub[k, i], vh_sub[k, i]) if hand else (0.0, 0.0)
+    xi, vi, fe = _axis_substep(mi, Fi, bi, kh, bh, xhk, vhk, inv_free, on_wall, w_side, w_x, w_K, w_B, xi, vi, dt)
+    wk += (fe + pushi) * (xi - x_old)
+    vmid = 0.5 * (v_old + vi)                    # the substep's (x1 - x0) / dt
+    dd += vmid * vmid
+    return xi, vi, wk, dd
+
+
+@njit(cache=True, inline="always")
+def plant_pair_tick(mp, fric, B, x, v, tau, hand, Kh, Bh, xh_sub, vh_sub, push, nopush, op_side,
+                    w_on, w_axis, w_side, w_x, w_K, w_B, nsub, dt):
+    """``plant_tick`` of both robots of a pair of 1-DOF point masses, their substeps interleaved
+    (two independent dependency chains in one loop, which the processor overlaps): the same
+    arithmetic, so the same results bit for bit as two ``plant_tick`` calls (tested).
+
+    ``op_side`` is the robot the operator holds (``hand``: grasping; ``push`` its open-loop
+    force; ``nopush`` zeros for the other); ``w_*`` (2,) the walls of both robots.  Returns
+    (port_work, dissipation) of robot 0, then of robot 1 [J].
+    """
+    h0, h1 = hand and op_side == 0, hand and op_side == 1
+    p0, p1 = (push, nopush) if op_side == 0 else (nopush, push)
+    m0, b0, F0, kh0, bh0, inv0 = _axis_setup(0, 0, mp, fric, tau, p0, h0, Kh, Bh, dt)
+    m1, b1, F1, kh1, bh1, inv1 = _axis_setup(1, 0, mp, fric, tau, p1, h1, Kh, Bh, dt)
+    wall0, wall1 = w_on[0] and w_axis[0] == 0, w_on[1] and w_axis[1] == 0
+    xa, va, xb, vb = x[0, 0], v[0, 0], x[1, 0], v[1, 0]
+    wka, dda, wkb, ddb = 0.0, 0.0, 0.0, 0.0
+    for k in range(nsub):
+        xa, va, wka, dda = _axis_step(k, 0, m0, b0, F0, kh0, bh0, inv0, h0, xh_sub, vh_sub, wall0, w_side[0], w_x[0],
+                                      w_K[0], w_B[0], p0[0], xa, va, wka, dda, dt)
+        xb, vb, wkb, ddb = _axis_step(k, 0, m1, b1, F1, kh1, bh1, inv1, h1, xh_sub, vh_sub, wall1, w_side[1], w_x[1],
+                                      w_K[1], w_B[1], p1[0], xb, vb, wkb, ddb, dt)
+    x[0, 0], v[0, 0], x[1, 0], v[1, 0] = xa, va, xb, vb
+    # as plant_tick sums its axes (from 0.0)
+    d0 = 0.0
+    d0 += B[0, 0] * dda * dt
+    w0 = 0.0
+    w0 += wka
+    d1 = 0.0
+    d1 += B[1, 0] * ddb * dt
+    w1 = 0.0
+    w1 += wkb
+    return w0, d0, w1, d1
+
+
+@njit(cache=True, inline="always")
 def plant_tick(s, model, mp, fric, B, x, v, tau, hand, Kh, Bh, xh_sub, vh_sub, push,
                wall, w_axis, w_side, w_x, w_K, w_B, nsub, dt, F0, Cd, vm, x0, v0, M):
     """Advance robot s: x[s], v[s] (in place) over nsub substeps of dt [s] with tau[s] held.
@@ -83,20 +143,13 @@ def plant_tick(s, model, mp, fric, B, x, v, tau, hand, Kh, Bh, xh_sub, vh_sub, p
     if model == 0:        # point mass: per axis, scalars only (the hot path)
         for i in range(n):
             xi, vi = x[s, i], v[s, i]
-            mi, bi, Fi = mp[s, i], fric[s, i], tau[s, i] + push[i]
-            kh, bh = (Kh[i], Bh[i]) if hand else (0.0, 0.0)
+            mi, bi, Fi, kh, bh, inv_free = _axis_setup(s, i, mp, fric, tau, push, hand, Kh, Bh, dt)
             on_wall = wall and i == w_axis
-            inv_free = 1.0 / (2.0 * mi + dt * (bi + bh) + 0.5 * dt * dt * kh)
             dd = 0.0
             wk = 0.0
             for k in range(nsub):
-                v_old, x_old = vi, xi
-                xhk, vhk = (xh_sub[k, i], vh_sub[k, i]) if hand else (0.0, 0.0)
-                xi, vi, fe = _axis_substep(mi, Fi, bi, kh, bh, xhk, vhk, inv_free, on_wall, w_side, w_x, w_K, w_B,
-                                           xi, vi, dt)
-                wk += (fe + push[i]) * (xi - x_old)
-                vmid = 0.5 * (v_old + vi)                    # the substep's (x1 - x0) / dt
-                dd += vmid * vmid
+                xi, vi, wk, dd = _axis_step(k, i, mi, bi, Fi, kh, bh, inv_free, hand, xh_sub, vh_sub, on_wall, w_side,
+                                            w_x, w_K, w_B, push[i], xi, vi, wk, dd, dt)
             x[s, i], v[s, i] = xi, vi
             diss += B[s, i] * dd * dt
             work += wk

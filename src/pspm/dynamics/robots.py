@@ -17,7 +17,7 @@ from numba import njit
 MODELS = {"point": 0, "arm2": 1}
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def mass_matrix(model, mp, x, M):
     """Fill M (n, n) with the inertia matrix M(x) [kg] (arm: [kg m^2])."""
     n = x.shape[0]
@@ -49,7 +49,7 @@ def coriolis_matrix(model, mp, x, v, C):
         C[1, 0] = h * v[0]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def kinetic_energy(model, mp, x, v, M):
     """Kinetic energy 1/2 xd^T M(x) xd [J]; ``M`` is scratch space (n, n)."""
     mass_matrix(model, mp, x, M)

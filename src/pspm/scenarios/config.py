@@ -501,6 +501,31 @@ def _merge(dst, src, given=None, prefix=""):
             given.add(f"{prefix}{k}")
 
 
+#: parsed scenario files by (path, mtime, size): a sweep resolves one scenario per run
+_PARSED = {}
+
+
+def _scenario_data(path):
+    """The parsed TOML of a scenario file (read again when the file changes; never mutated:
+    ``_merge`` copies what it takes)."""
+    try:
+        st = path.stat()
+    except OSError:
+        st = None
+    key = (str(path), st.st_mtime_ns, st.st_size) if st is not None else None
+    if key is not None and key in _PARSED:
+        return _PARSED[key]
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"scenario {str(path)!r}: invalid TOML: {exc}") from None
+    if key is not None:
+        if len(_PARSED) > 64:
+            _PARSED.clear()
+        _PARSED[key] = data
+    return data
+
+
 def resolve(name_or_path, overrides=(), seed=None, method=None):
     """Resolve a scenario by name or path with ``KEY=VALUE`` overrides (and an optional seed).
 
@@ -515,10 +540,7 @@ def resolve(name_or_path, overrides=(), seed=None, method=None):
         tables only ``method``'s).
     """
     path = scenario_path(name_or_path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"scenario {str(path)!r}: invalid TOML: {exc}") from None
+    data = _scenario_data(path)
     raw, given = defaults(), set()
     _merge(raw, data, given)
     for item in overrides:

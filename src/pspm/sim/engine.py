@@ -39,7 +39,7 @@ from pspm.dynamics.interaction import (
     phase_advance,
     wall_force,
 )
-from pspm.dynamics.plant import plant_tick
+from pspm.dynamics.plant import plant_pair_tick, plant_tick
 from pspm.dynamics.robots import kinetic_energy
 from pspm.dynamics.sensor import read_encoder
 from pspm.haptics.integrator import step_dissipation, ve_step
@@ -127,7 +127,7 @@ def _receive(md, ch, P, S, s, limit, it, ptr, newest, seen, stats):
 Data = namedtuple("Data", [
     "seen", "stats", "sat", "x", "v", "r", "vr", "r_prev", "Wc", "has_enc", "newest", "ptr", "tau", "tau_app", "u",
     "f", "push", "nopush", "yl", "ybl", "yb1", "xs0", "F0", "Cd", "vm", "xb", "vb", "Msc", "xh", "vh", "xh_sub",
-    "vh_sub", "start", "fcb", "M2", "xn", "vn", "fk", "zero", "memo"])
+    "vh_sub", "start", "fcb", "M2", "xn", "vn", "fk", "zero", "memo", "xs2"])
 
 
 @njit(cache=True)
@@ -147,7 +147,7 @@ def make_data(md, ch):
         F0=np.zeros(n), Cd=np.zeros(n), vm=np.zeros(n), xb=np.zeros(n), vb=np.zeros(n), Msc=np.zeros((n, n)),
         xh=np.zeros(n), vh=np.zeros(n), xh_sub=np.zeros((md.nsub, n)), vh_sub=np.zeros((md.nsub, n)),
         start=md.x0[md.op_side].copy(), fcb=np.zeros(2), M2=md.mp[1, :n].copy(), xn=md.x0[1].copy(),
-        vn=np.zeros(n), fk=np.zeros(n), zero=np.zeros(n), memo=np.full(6, np.nan))
+        vn=np.zeros(n), fk=np.zeros(n), zero=np.zeros(n), memo=np.full(6, np.nan), xs2=np.zeros((2, n)))
 
 
 @njit(cache=True)
@@ -161,7 +161,8 @@ def make_logs(md, log):
                 np.zeros((nK, 3)), np.zeros((nK, 6, n)))
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+# a call of its own (not inlined): the row's bookkeeping then leaves the tick loop's registers alone
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _track(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
     """Fold servo row ``it`` (t [s]) of both sides into the accumulators ``A`` (``sim.online``):
     the stored energy V, the port work W, the energy in flight, |x1 - x2|, finiteness, the
@@ -323,6 +324,8 @@ def _ticks(md, ch, P, S, D, lg, log, A):
     w_on, w_axis, w_side, w_x, w_K, w_B = md.w_on, md.w_axis, md.w_side, md.w_x, md.w_K, md.w_B
     n_arr, arr_tick, n_sent = ch.n_arr, ch.arr_tick, ch.n_sent
     track = A.flags[G_ON] and not haptic
+    pair = n == 1 and not haptic and model[0] == 0 and model[1] == 0
+    xs2 = D.xs2
 
     for it in range(n_ticks):
         t = it * Ts
@@ -422,6 +425,16 @@ def _ticks(md, ch, P, S, D, lg, log, A):
         if track:
             _track(md, P, S, A, it, t, x, v, r, yl, ybl, Msc, Wc)
         # -- plants over the tick, the applied control held (zero-order hold)
+        if pair:                  # two 1-DOF point masses: their substeps interleaved, the same arithmetic
+            xs2[0, 0] = x[0, 0]
+            xs2[1, 0] = x[1, 0]
+            w0, d0, w1, d1 = plant_pair_tick(mpar, fric, B, x, v, tau_app, grasp, Kh, Bh, xh_sub, vh_sub, push,
+                                             nopush, op_side, w_on, w_axis, w_side, w_x, w_K, w_B, nsub, dt)
+            Wc[0] += w0
+            method.after_tick(md, P, S, 0, d0, xs2[0], x[0], tau[0], tau_app[0], fcb[0])
+            Wc[1] += w1
+            method.after_tick(md, P, S, 1, d1, xs2[1], x[1], tau[1], tau_app[1], fcb[1])
+            continue
         for s in range(2):
             if haptic and s == 1:
                 continue

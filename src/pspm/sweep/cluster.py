@@ -1,8 +1,9 @@
 """The fan-out of a sweep on dask.distributed: ``run_sweep``.
 
-Order of work: validate every run's config (nothing is written and no worker started when one
-is bad); start a local cluster (``workers`` processes, one thread each) or connect to an existing
-scheduler; warm the numba core in every worker (the ``WarmUp`` worker plugin, also run by workers
+Order of work: validate every run's config (nothing is written when one is bad, and no worker
+started; a sweep of ``OVERLAP_RUNS`` runs or more is validated while the cluster starts, which a
+bad run then closes); start a local cluster (``workers`` processes, one thread each) or connect
+to an existing scheduler; warm the numba core in every worker (the ``WarmUp`` worker plugin, also run by workers
 that join or restart later); submit the runs in batches (many runs per task); write each
 finished batch as a Parquet chunk; report progress (tqdm: runs/s and ETA).
 
@@ -52,6 +53,8 @@ MAX_BATCH = 64
 TASKS_PER_WORKER = 8
 #: seconds to wait for a first worker of an existing scheduler
 WORKER_TIMEOUT = 60
+#: sweeps of at least this many runs are validated while the cluster starts
+OVERLAP_RUNS = 2000
 
 
 def sources_fingerprint():
@@ -86,9 +89,10 @@ def _exclusive():
             fcntl.flock(f, fcntl.LOCK_UN)
 
 
-def warm(cfgs):
+def warm(cfgs, metrics=("stable",)):
     """Run each ``(cfg, method)`` of ``cfgs`` once (short configs) under the warm-up lock, so this
-    process loads, or compiles and caches alone, the numba core.
+    process loads, or compiles and caches alone, the numba core the sweep's runs use (the folded
+    loop or the logged one: ``run_point`` with the sweep's ``metrics``).
 
     Returns
     -------
@@ -99,11 +103,11 @@ def warm(cfgs):
     t0 = time.perf_counter()
     with _exclusive():
         for cfg, method in cfgs:
-            run_point(cfg, method, ("stable",))
+            run_point(cfg, method, metrics)
     from pspm.sim import engine
 
-    stats = engine.run_loop.stats
-    return {"seconds": time.perf_counter() - t0, "compiled": bool(sum(stats.cache_misses.values())),
+    misses = sum(sum(f.stats.cache_misses.values()) for f in (engine.run_loop, engine.run_metrics))
+    return {"seconds": time.perf_counter() - t0, "compiled": bool(misses),
             "pid": os.getpid(), "fingerprint": sources_fingerprint()}
 
 
@@ -112,11 +116,12 @@ class WarmUp(WorkerPlugin):
 
     name = "pspm-sweep-warm-up"
 
-    def __init__(self, cfgs):
+    def __init__(self, cfgs, metrics=("stable",)):
         self.cfgs = cfgs
+        self.metrics = tuple(metrics)
 
     def setup(self, worker):
-        worker.pspm_warm_up = warm(self.cfgs)
+        worker.pspm_warm_up = warm(self.cfgs, self.metrics)
 
 
 def _worker_info(dask_worker):
@@ -249,15 +254,35 @@ def run_sweep(spec, out, *, workers=None, scheduler=None, resume=False, progress
     if not resume and (store.read_spec(out) is not None or store.chunk_paths(out)):
         raise ConfigError(f"--out {out}: holds a sweep already (add --resume, or choose another directory)")
     done = check_resume(out, spec, base) if resume else Counter()
-    runs = list(spec.runs(base))                          # every run's config validated here
-    pending = [r for r in runs if (r.point, r.seed_index, r.method) not in done]
-    summary = {"runs": len(runs), "done_before": len(runs) - len(pending), "ran": 0, "wall_seconds": 0.0,
-               "setup_seconds": 0.0, "workers": 0, "batch": 0, "dashboard": None, "warm_up": {}}
-    echo(f"sweep {Path(spec.source).name}: {spec.n_points} points x {spec.seeds} seeds x {len(spec.methods)} "
-         f"methods = {len(runs)} runs ({summary['done_before']} done, {len(pending)} to run) -> {out}")
-    if not pending:
+    summary = {"runs": spec.n_runs, "done_before": 0, "ran": 0, "wall_seconds": 0.0, "setup_seconds": 0.0,
+               "workers": 0, "batch": 0, "dashboard": None, "warm_up": {}}
+
+    def validated():
+        """Every run's config resolved and validated (``ConfigError`` names the point)."""
+        runs = list(spec.runs(base))
+        pending = [r for r in runs if (r.point, r.seed_index, r.method) not in done]
+        summary["done_before"] = len(runs) - len(pending)
+        echo(f"sweep {Path(spec.source).name}: {spec.n_points} points x {spec.seeds} seeds x {len(spec.methods)} "
+             f"methods = {len(runs)} runs ({summary['done_before']} done, {len(pending)} to run) -> {out}")
+        return pending
+
+    # A large sweep is validated while the cluster starts (a thread: starting it is mostly waiting
+    # for its processes); a bad run then closes the cluster before anything is written.  A small
+    # one, or a resume, is validated before any worker starts.
+    overlap = spec.n_runs >= OVERLAP_RUNS and not resume
+    pending = None if overlap else validated()
+    if pending is not None and not pending:
         return summary
-    with connect(workers=workers, scheduler=scheduler) as client:
+    with contextlib.ExitStack() as stack:
+        if overlap:
+            from concurrent.futures import ThreadPoolExecutor
+
+            validating = stack.enter_context(ThreadPoolExecutor(1)).submit(validated)
+        client = stack.enter_context(connect(workers=workers, scheduler=scheduler))
+        if overlap:
+            pending = validating.result()
+            if not pending:
+                return summary
         (out / store.ROWS).mkdir(parents=True, exist_ok=True)
         store.remove_partial(out)
         store.write_spec(out, spec, base)
@@ -265,7 +290,7 @@ def run_sweep(spec, out, *, workers=None, scheduler=None, resume=False, progress
         echo(f"dashboard: {summary['dashboard'] or 'not served (install bokeh for the Dask dashboard)'}")
         first = apply_diff(base, pending[0].diff)
         first["duration"] = WARM_DURATION
-        client.register_plugin(WarmUp([(first, m) for m in spec.methods]))
+        client.register_plugin(WarmUp([(first, m) for m in spec.methods], spec.metrics))
         info = {w: i for w, i in client.run(_worker_info).items()}
         mine = sources_fingerprint()
         for w, i in info.items():
@@ -285,8 +310,8 @@ def run_sweep(spec, out, *, workers=None, scheduler=None, resume=False, progress
         summary["setup_seconds"] = t0 - t_start
         futures = [client.submit(run_batch, base, pending[i:i + size], spec.metrics, spec.criteria, names,
                                  pure=False, retries=2) for i in range(0, len(pending), size)]
-        with tqdm(total=len(runs), initial=summary["done_before"], unit="run", file=sys.stderr, disable=not progress,
-                  mininterval=0.5, smoothing=0.1, dynamic_ncols=True) as bar:
+        with tqdm(total=summary["runs"], initial=summary["done_before"], unit="run", file=sys.stderr,
+                  disable=not progress, mininterval=0.5, smoothing=0.1, dynamic_ncols=True) as bar:
             for fut in as_completed(futures):
                 rows = fut.result()
                 store.write_chunk(out, rows, spec, index)
