@@ -316,3 +316,61 @@ def test_bench_sweep_json(capsys):
     r = json.loads(capsys.readouterr().out)["sweep"]
     assert r["runs"] == 6 and r["simulated_seconds"] == pytest.approx(3.0) and r["workers"] == 1
     assert r["wall_seconds"] > 0 and 0 < r["parallel_efficiency"] and r["run_seconds_serial"] > 0
+
+
+FOLDED_SPEC = """
+scenario = "stabilize"
+methods = ["pspm", "pd", "tdpa", "wave", "tank"]
+seeds = 1
+samples = 3
+batch = 2
+[set]
+duration = 2.0
+"tdpa.reflection" = true
+[axes]
+"network.delay.max" = [0.3, 1.2]
+"network.loss" = { lo = 0.0, hi = 0.2, dist = "uniform" }
+"""
+
+
+def test_folded_rows_of_every_method_are_the_same_on_one_and_two_workers(tmp_path):
+    """The default metrics (folded in the loop, no logs), the five methods of pspm compare: the
+    same rows on 1 and 2 workers, and each equal to its logged run's metrics."""
+    from pspm.sweep.points import folds, run_point
+    from pspm.sweep.spec import apply_diff, load_spec
+
+    p = tmp_path / "folded.toml"
+    p.write_text(FOLDED_SPEC)
+    spec = load_spec(p)
+    base = spec.base_config()
+    assert all(folds(apply_diff(base, r.diff), spec.metrics) for r in spec.runs(base))
+    rows = []
+    for w in (1, 2):
+        out = tmp_path / f"w{w}"
+        assert run_cli("sweep", p, "--out", out, "--workers", w, "--no-progress") == 0
+        rows.append(_canon(store.read_rows(out)))
+    assert rows[0] == rows[1] and len(rows[0]) == 2 * 3 * 5
+    t = store.read_rows(tmp_path / "w1").to_pylist()
+    runs = {(r.point, r.seed_index, r.method): r for r in spec.runs(base)}
+    for row in t[::7]:
+        r = runs[(row["point"], row["seed_index"], row["method"])]
+        logged = run_point(apply_diff(base, r.diff), r.method, spec.metrics, criteria=spec.criteria, folded=False)
+        for k, v in logged.items():
+            assert row[k] == pytest.approx(v, rel=1e-9, abs=1e-12, nan_ok=True), (row["method"], k)
+
+
+def test_a_bad_run_found_while_the_cluster_starts_writes_nothing(tmp_path, capsys, monkeypatch):
+    """A large sweep is validated while its cluster starts: a bad run late in it is still one
+    line, exit 2, nothing written (the cluster closed)."""
+    from pspm.sweep import cluster
+
+    monkeypatch.setattr(cluster, "OVERLAP_RUNS", 10)
+    p = tmp_path / "bad.toml"
+    p.write_text("scenario = 'contact'\nsamples = 20\n[set]\nduration = 0.5\n[axes]\n"
+                 "'master.K' = [50.0, -1.0]\n'network.loss' = { lo = 0.0, hi = 0.2, dist = 'uniform' }\n")
+    out = tmp_path / "out"
+    rc = run_cli("sweep", p, "--out", out, "--workers", 1, "--no-progress")
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert len(err.splitlines()) == 1 and "point 20" in err and "master.K: must be > 0" in err
+    assert not out.exists()

@@ -308,9 +308,10 @@ def bench_sweep(runs=10000, duration=20.0, workers=None, serial_sample=40, progr
         ``runs``, ``simulated_seconds`` (runs x duration), ``wall_seconds`` (the whole sweep:
         validation, cluster start, warm-up, fan-out, Parquet), ``fanout_seconds`` (first submit to
         last chunk), ``setup_seconds``, ``workers``, ``batch``, ``runs_per_second`` (of the
-        fan-out), ``run_seconds_serial`` (one row's run: simulate + metrics, mean of
-        ``serial_sample`` of the runs timed one after the other here), ``core_seconds_serial``
-        (the same runs' compiled loop alone, no logs), ``parallel_efficiency`` (runs x
+        fan-out), ``run_seconds_serial`` (one row's run, ``sweep.points.run_point``: the loop
+        without logs folding the row metrics, and the row; mean of ``serial_sample`` of the runs
+        timed one after the other here), ``core_seconds_serial`` (the same runs' compiled loop
+        alone, no logs, no metrics), ``parallel_efficiency`` (runs x
         run_seconds_serial / (wall_seconds x workers)), ``fanout_efficiency`` (the same over the
         fan-out) and ``core_efficiency`` (runs x core_seconds_serial / (wall_seconds x workers)).
     """

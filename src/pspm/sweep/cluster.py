@@ -288,9 +288,12 @@ def run_sweep(spec, out, *, workers=None, scheduler=None, resume=False, progress
         store.write_spec(out, spec, base)
         summary["dashboard"] = dashboard_address(client)
         echo(f"dashboard: {summary['dashboard'] or 'not served (install bokeh for the Dask dashboard)'}")
-        first = apply_diff(base, pending[0].diff)
-        first["duration"] = WARM_DURATION
-        client.register_plugin(WarmUp([(first, m) for m in spec.methods], spec.metrics))
+        warm_cfgs = {}
+        for r in pending:                     # a short run of each method, its own config
+            if r.method not in warm_cfgs:
+                warm_cfgs[r.method] = apply_diff(base, r.diff)
+                warm_cfgs[r.method]["duration"] = WARM_DURATION
+        client.register_plugin(WarmUp([(c, m) for m, c in warm_cfgs.items()], spec.metrics))
         info = {w: i for w, i in client.run(_worker_info).items()}
         mine = sources_fingerprint()
         for w, i in info.items():
