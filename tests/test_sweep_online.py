@@ -87,22 +87,53 @@ def test_an_unstable_pd_run_is_unstable_on_both_paths():
     assert a["stable"] is False and math.isnan(a["settling_time"])
 
 
-def test_haptic_runs_and_log_only_metrics_take_the_logged_path():
-    cfg = _cfg("pspm", "haptic-push", [("duration", 2.0)])
-    assert not folds(cfg, ["stable"])
-    r = run_point(cfg, "pspm", ["stable", "passivity_margin"])
-    assert r == run_point(cfg, "pspm", ["stable", "passivity_margin"], folded=False)
+@pytest.mark.parametrize("scenario", ["haptic-push", "haptic-contact", "haptic-push-off"])
+def test_haptic_folded_equals_logged(scenario):
+    """Haptic mode folds too: (8)'s storage of the proxy at its latest update within a quarter
+    servo period of each row, its port work, the hybrid margin."""
+    names = list(ONLINE)
+    assert "hybrid_passivity_margin" in names
+    cfg = _cfg("pspm", scenario, [("duration", 6.0), ("network.loss", 0.2)])
+    assert folds(cfg, names)
+    a = _check(cfg, "pspm")
+    assert not math.isnan(a["hybrid_passivity_margin"])
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(T=st.sampled_from([(0.0004, 0.0007), (0.0009, 0.0011), (0.001, 0.001), (0.01, 0.05), (0.0125, 0.0125),
+                          (0.001, 0.1)]), seed=st.integers(0, 10_000), loss=st.floats(0.0, 0.4),
+       scenario=st.sampled_from(["haptic-push", "haptic-contact"]))
+def test_haptic_folded_equals_logged_property(T, seed, loss, scenario):
+    """Any VE update intervals, faster or slower than the servo, on or off its ticks (an update
+    a fraction of a period after a row belongs to it, as the logged metric matches them)."""
+    cfg = _cfg("pspm", scenario, [("duration", 3.0), ("ve.T_min", T[0]), ("ve.T_max", T[1]),
+                                  ("network.loss", loss)], seed=seed)
+    _check(cfg, "pspm")
+
+
+def test_teleop_hybrid_margin_is_nan_on_both_paths():
+    a = _check(_cfg("pspm", overrides=[("duration", 2.0)]), "pspm")
+    assert math.isnan(a["hybrid_passivity_margin"])
+
+
+def test_mujoco_and_log_only_metrics_take_the_logged_path():
     c = _cfg("pspm", overrides=[("duration", 2.0)])
     assert not folds(c, ["stable", "events1"])
     assert run_point(c, "pspm", ["events1"])["events1"] > 0
+    pytest.importorskip("mujoco")
+    m = _cfg("pspm", "mj-wall", [("duration", 0.5)])
+    assert not folds(m, ["stable"])
+    assert run_point(m, "pspm", ["stable", "passivity_margin"]) == run_point(m, "pspm", ["stable", "passivity_margin"],
+                                                                             folded=False)
 
 
-def test_measure_refuses_haptic_mode_with_one_line():
+def test_measure_refuses_a_mujoco_ve_with_one_line():
     from pspm.scenarios import ConfigError
     from pspm.sim import measure
 
-    with pytest.raises(ConfigError, match="mode"):
-        measure(_cfg("pspm", "haptic-push", [("duration", 1.0)]))
+    pytest.importorskip("mujoco")
+    with pytest.raises(ConfigError, match="ve.engine"):
+        measure(_cfg("pspm", "mj-wall", [("duration", 0.5)]))
 
 
 # -- the exact settling query: the stacks of records from the right against brute force
@@ -119,7 +150,7 @@ def _fold_positions(x):
     cfg = resolve("contact", [("duration", (x.shape[1] - 1) * 1e-3), ("dof", x.shape[2])])
     md, _, _ = build(cfg)
     assert md.n_ticks == x.shape[1]
-    A = online.make_acc(md, np.zeros((2, 1), np.bool_), True, True)
+    A = online.make_acc(md, np.zeros((2, 1), np.bool_), True, True, 0.25e-3)
     _push_all(A, x, md.Ts)
     return A
 

@@ -59,6 +59,19 @@ from pspm.sim.online import (
     G_FINITE,
     G_ON,
     G_SPRING,
+    H_EPS,
+    H_F0,
+    H_F1,
+    H_IT,
+    H_LOST1,
+    H_PEND,
+    H_TROW,
+    H_TV0,
+    H_V2,
+    H_W0,
+    H_W2,
+    H_W2ACC,
+    H_WMIN,
     make_acc,
     push_row,
 )
@@ -161,6 +174,65 @@ def make_logs(md, log):
                 np.zeros((nK, 3)), np.zeros((nK, 6, n)))
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _fold_energy(A, it, V, W, F):
+    """Fold the stored energy V, port work W and energy in flight F [J] of row ``it``."""
+    f = A.f
+    if it == 0:
+        f[F_V0] = V
+    m = f[F_V0] + W - V
+    if m < f[F_MARGIN]:
+        f[F_MARGIN] = m
+    e = V - f[F_V0] - W
+    if e > f[F_EXCESS]:
+        f[F_EXCESS] = e
+    if V > f[F_VMAX]:
+        f[F_VMAX] = V
+    if F > f[F_FLIGHT_MAX]:
+        f[F_FLIGHT_MAX] = F
+    f[F_FLIGHT] = F
+    if W < A.h[H_WMIN]:
+        A.h[H_WMIN] = W
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _complete_row(A):
+    """Haptic mode: complete the pending servo row with the proxy's storage and port work at its
+    latest update by then (``passivity_series``: V = F + side 1's terms, then + V2; W = W1 + W2)."""
+    h = A.h
+    F = h[H_F0] + (h[H_F1] - h[H_LOST1])
+    V = F
+    V += h[H_TV0]
+    V = V + h[H_V2]
+    W = h[H_W0] + h[H_W2]
+    _fold_energy(A, np.int64(h[H_IT]), V, W, F)
+    h[H_PEND] = 0.0
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _track_ve(md, P, S, A, kv, x1, v1, yb1, xn, vn, fk, Tk, y, ybar):
+    """Haptic mode, after VE update ``kv``: the proxy's storage V2 at t_k (its state x1, v1 at
+    t_k, the set-position yb1 of the step, E after the event), the port work W2 of the steps
+    before, then this step's f_k vhat_k T_k; side 2's energy in flight."""
+    h = A.h
+    n = x1.shape[0]
+    E, _, Ni, No = method.log_values(md, P, S, 1, x1, y, ybar)
+    a = 0.0
+    q = 0.0
+    w = 0.0
+    for i in range(n):
+        a += md.mp[1, i] * (v1[i] * v1[i])
+        d = x1[i] - yb1[i]
+        q += md.K[1, i] * d * d
+        w += fk[i] * (0.5 * (v1[i] + vn[i]))
+    h[H_V2] = 0.5 * a + 0.5 * q + E
+    h[H_W2] = h[H_W2ACC]
+    h[H_W2ACC] += w * Tk
+    h[H_F1] = No - Ni
+    if A.lost[1, kv]:
+        h[H_LOST1] += method.packet_energy(md, P, S, 1, kv)
+
+
 # a call of its own (not inlined): the row's bookkeeping then leaves the tick loop's registers alone
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _track(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
@@ -173,10 +245,18 @@ def _track(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
     last = it == md.n_ticks - 1
     fin = A.flags[G_FINITE]
     net = 0.0
+    net0 = 0.0
     tv0 = 0.0; tv1 = 0.0; ke0 = 0.0; ke1 = 0.0; st0 = 0.0; st1 = 0.0
+    haptic = md.haptic
     for s in range(2):
-        E, Sv, Ni, No = method.log_values(md, P, S, s, r[s], y, ybar)
-        ke = kinetic_energy(md.model[s], md.mp[s], x[s], v[s], M)
+        if haptic and s == 1:       # the proxy, as logged: its state, and 1/2 M2 v^2
+            E, Sv, Ni, No = method.log_values(md, P, S, 1, x[1], y, ybar)
+            ke = 0.0
+            for i in range(n):
+                ke += 0.5 * md.mp[1, i] * v[1, i] * v[1, i]
+        else:
+            E, Sv, Ni, No = method.log_values(md, P, S, s, r[s], y, ybar)
+            ke = kinetic_energy(md.model[s], md.mp[s], x[s], v[s], M)
         q = 0.0
         for i in range(n):
             d = x[s, i] - ybar[i]
@@ -191,33 +271,27 @@ def _track(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
         else:
             tv1 = tv; ke1 = ke; st1 = Sv
         net += No - Ni
+        if s == 0:
+            net0 = net
         if E < f[F_EMIN + s]:
             f[F_EMIN + s] = E
         if last:
             f[F_KE + s] = ke
         push_row(A, s, it, t, x[s], last)
     A.flags[G_FINITE] = fin
-    F = net - f[F_LOST]
-    if A.flags[G_SPRING]:
-        V = F
-        V += tv0
-        V += tv1
+    if haptic:                      # waits for the VE updates of the coming quarter period
+        h = A.h
+        h[H_PEND] = 1.0; h[H_IT] = it; h[H_TROW] = t; h[H_TV0] = tv0; h[H_W0] = Wc[0]
+        h[H_F0] = net0 - f[F_LOST]
     else:
-        V = (ke0 + ke1) + (st0 + st1) + F
-    W = Wc[0] + Wc[1]
-    if it == 0:
-        f[F_V0] = V
-    m = f[F_V0] + W - V
-    if m < f[F_MARGIN]:
-        f[F_MARGIN] = m
-    e = V - f[F_V0] - W
-    if e > f[F_EXCESS]:
-        f[F_EXCESS] = e
-    if V > f[F_VMAX]:
-        f[F_VMAX] = V
-    if F > f[F_FLIGHT_MAX]:
-        f[F_FLIGHT_MAX] = F
-    f[F_FLIGHT] = F
+        F = net - f[F_LOST]
+        if A.flags[G_SPRING]:
+            V = F
+            V += tv0
+            V += tv1
+        else:
+            V = (ke0 + ke1) + (st0 + st1) + F
+        _fold_energy(A, it, V, Wc[0] + Wc[1], F)
     d2 = 0.0
     for i in range(n):
         d = x[0, i] - x[1, i]
@@ -258,13 +332,13 @@ def run_loop(md, ch, P, log):
     lg = make_logs(md, log)
     S = method.make_state(md, P, ch.n_sent, log)
     D = make_data(md, ch)
-    A = make_acc(md, np.zeros((2, 1), np.bool_), False, False)
+    A = make_acc(md, np.zeros((2, 1), np.bool_), False, False, 0.0)
     n_ve = _ticks(md, ch, P, S, D, lg, log, A)
     return lg, S, D.stats, D.sat, n_ve
 
 
 @njit(cache=True)
-def run_metrics(md, ch, P, lost, spring):
+def run_metrics(md, ch, P, lost, spring, eps):
     """Simulate like ``run_loop`` without logs, folding every servo row into the accumulators of
     ``sim.online`` (teleoperation mode).
 
@@ -277,6 +351,8 @@ def run_metrics(md, ch, P, lost, spring):
     spring : bool
         The stored energy of pspm and pd (coupling spring on the true positions + E); else the
         method's storage S.
+    eps : float
+        A quarter servo period [s] (haptic mode: ``sim.online.make_acc``).
 
     Returns
     -------
@@ -289,8 +365,10 @@ def run_metrics(md, ch, P, lost, spring):
     lg = make_logs(md, False)
     S = method.make_state(md, P, ch.n_sent, False)
     D = make_data(md, ch)
-    A = make_acc(md, lost, spring, True)
+    A = make_acc(md, lost, spring, True, eps)
     _ticks(md, ch, P, S, D, lg, False, A)
+    if A.h[H_PEND] > 0.0:            # haptic mode: the last row
+        _complete_row(A)
     return S, D.stats, D.sat, A
 
 
@@ -323,7 +401,7 @@ def _ticks(md, ch, P, S, D, lg, log, A):
                                                              md.ph_freq, md.ph_force)
     w_on, w_axis, w_side, w_x, w_K, w_B = md.w_on, md.w_axis, md.w_side, md.w_x, md.w_K, md.w_B
     n_arr, arr_tick, n_sent = ch.n_arr, ch.arr_tick, ch.n_sent
-    track = A.flags[G_ON] and not haptic
+    track = A.flags[G_ON]
     pair = n == 1 and not haptic and model[0] == 0 and model[1] == 0
     xs2 = D.xs2
 
@@ -333,6 +411,8 @@ def _ticks(md, ch, P, S, D, lg, log, A):
             if haptic and s == 1:
                 # -- VE updates due by this tick (one, or several if T_k < the servo period)
                 while kv < nK and md.ve_t[kv] <= t + 1e-12:
+                    if track and A.h[H_PEND] > 0.0 and md.ve_t[kv] > A.h[H_TROW] + A.h[H_EPS]:
+                        _complete_row(A)          # the previous row's updates are all in
                     tk = md.ve_t[kv]
                     copy(x[1], xn); copy(v[1], vn)
                     lim = np.int64(np.floor(tk / Ts + 1e-9))
@@ -347,6 +427,8 @@ def _ticks(md, ch, P, S, D, lg, log, A):
                     method.ve_dissipate(md, P, S, step_dissipation(B[1], v[1], vn, Tk))
                     for i in range(n):
                         tau[1, i] = -B[1, i] * 0.5 * (v[1, i] + vn[i]) - K[1, i] * (0.5 * (x[1, i] + xn[i]) - yb1[i])
+                    if track:
+                        _track_ve(md, P, S, A, kv, x[1], v[1], yb1, xn, vn, fk, Tk, yl, ybl)
                     if log:
                         E, _, _, _ = method.log_values(md, P, S, 1, x[1], yl, ybl)
                         lg.vef[kv, VE_T] = tk; lg.vef[kv, VE_DT] = Tk; lg.vef[kv, VE_E] = E
@@ -354,6 +436,8 @@ def _ticks(md, ch, P, S, D, lg, log, A):
                         copy(lg.vex[kv, VEX_VN], vn); copy(lg.vex[kv, VEX_F], fk); copy(lg.vex[kv, VEX_YB], yb1)
                         n_ve = kv + 1
                     kv += 1
+                if track and A.h[H_PEND] > 0.0:
+                    _complete_row(A)              # every update within its quarter period has run
                 if log:
                     copy(lg.x[1, it], x[1]); copy(lg.v[1, it], v[1]); copy(lg.f[1, it], fk); copy(lg.tau[1, it], tau[1])
                     E, Sv, Ni, No = method.log_values(md, P, S, 1, x[1], yl, ybl)

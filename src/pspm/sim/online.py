@@ -21,8 +21,10 @@ stored energy, port work, energy in flight and positions, on the same servo rows
   right of x (the rows whose x exceeds every later one, and those below every later one), kept
   as the loop goes (amortised O(1) a row).
 
-Teleoperation mode only (the haptic proxy's hybrid storage is logged per VE step); nothing here
-changes what the loop computes.
+In haptic mode the proxy's storage and port work are those of (8) at its latest update (the
+hybrid form of ``passivity_series``); a servo row is completed once the VE updates up to a
+quarter servo period after it have run (a row and the update of its tick, as the logged metric
+matches them), and min W gives the hybrid margin.  Nothing here changes what the loop computes.
 """
 from collections import namedtuple
 
@@ -33,6 +35,13 @@ from numba import njit
 (F_V0, F_MARGIN, F_EXCESS, F_VMAX, F_LOST, F_FLIGHT, F_FLIGHT_MAX, F_TRACK, F_FINAL_D, F_EMIN, F_KE) = (
     0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 11)
 N_F = 13
+# haptic mode (``Acc.h``): a servo row waits for the VE updates within a quarter servo period
+# after it (the proxy's storage and the energy in flight are taken at its latest update by then,
+# as ``analysis.metrics``): pending, its time, its side-1 storage and port work, its energy in
+# flight of side 1 and lost; the proxy's storage V2 and port work W2 at its latest update, W2 so
+# far; side 2's energy in flight and lost; min W; the quarter period; the row index
+(H_PEND, H_TROW, H_TV0, H_W0, H_F0, H_V2, H_W2, H_W2ACC, H_F1, H_LOST1, H_WMIN, H_EPS, H_IT) = range(13)
+N_H = 13
 # flags of ``Acc.flags``: the loop tracks; the storage of pspm/pd (true-x spring + E); every
 # state finite so far
 G_ON, G_SPRING, G_FINITE = range(3)
@@ -41,13 +50,13 @@ G_ON, G_SPRING, G_FINITE = range(3)
 #: no copy that arrives; ``hi_t, hi_v, lo_t, lo_v`` (2, n, N) the stacks of records from the
 #: right (row index, x) above and below, ``top`` (2, 2, n) their sizes; ``tmin, tmax`` (2, n)
 #: the extremes of x over the last 2 s; ``xf`` (2, n) x at the last row; ``t_tail`` [s] the first
-#: row time of the tail; ``flags`` (3,).
+#: row time of the tail; ``flags`` (3,); ``h`` (N_H,) the haptic mode's pending row (above).
 Acc = namedtuple("Acc", ["f", "lost", "hi_t", "hi_v", "lo_t", "lo_v", "top", "tmin", "tmax", "xf", "t_tail",
-                         "flags"])
+                         "flags", "h"])
 
 
 @njit(cache=True)
-def make_acc(md, lost, spring, track):
+def make_acc(md, lost, spring, track, eps):
     """Accumulators for a run of ``md.n_ticks`` rows (``track`` False: a 1-row dummy, unused).
 
     Parameters
@@ -59,6 +68,9 @@ def make_acc(md, lost, spring, track):
     spring : bool
         V uses the coupling spring on the true positions and E (pspm, pd); else the method's S.
     track : bool
+    eps : float
+        A quarter servo period [s] (``0.25 / servo_rate``, as ``analysis.metrics``): haptic mode,
+        the VE updates a row waits for.
     """
     n = md.x0.shape[1]
     N = md.n_ticks if track else 1
@@ -71,7 +83,10 @@ def make_acc(md, lost, spring, track):
     flags[G_ON] = track
     flags[G_SPRING] = spring
     flags[G_FINITE] = True
-    return Acc(f=f, lost=lost, hi_t=np.zeros((2, n, N), np.int64), hi_v=np.zeros((2, n, N)),
+    h = np.zeros(N_H)
+    h[H_WMIN] = np.inf
+    h[H_EPS] = eps
+    return Acc(h=h, f=f, lost=lost, hi_t=np.zeros((2, n, N), np.int64), hi_v=np.zeros((2, n, N)),
                lo_t=np.zeros((2, n, N), np.int64), lo_v=np.zeros((2, n, N)), top=np.zeros((2, 2, n), np.int64),
                tmin=np.full((2, n), np.inf), tmax=np.full((2, n), -np.inf), xf=np.zeros((2, n)),
                t_tail=(md.n_ticks - 1) * md.Ts - 2.0, flags=flags)

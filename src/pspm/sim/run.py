@@ -184,17 +184,18 @@ class Folded:
 
 
 def measure(cfg, method=None):
-    """Simulate a resolved teleoperation config without per-tick logs, folding every servo row
-    into the row metrics' accumulators (``sim.online``, ``engine.run_metrics``); returns a
-    ``Folded``."""
+    """Simulate a resolved config without per-tick logs, folding every servo row into the row
+    metrics' accumulators (``sim.online``, ``engine.run_metrics``); returns a ``Folded``.
+    (A MuJoCo VE runs in its own driver, with logs: ``ConfigError``.)"""
     from pspm.scenarios import ConfigError
 
-    if cfg["mode"] != "teleop":
-        raise ConfigError(f"mode: {cfg['mode']!r} runs with logs only (pspm.sim.simulate); measure() folds "
-                          f"teleoperation runs")
+    if cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco":
+        raise ConfigError("ve.engine: 'mujoco' runs with logs only (pspm.sim.simulate); measure() folds the "
+                          "compiled loop's runs")
     name = method_of(cfg, method)
     (md, ch, P), sch = prepare(cfg, name)
-    S, stats, sat, A = engine.run_metrics(md, ch, P, lost_packets(sch), METHODS[name].module == "pspm")
+    S, stats, sat, A = engine.run_metrics(md, ch, P, lost_packets(sch), METHODS[name].module == "pspm",
+                                          0.25 / cfg["servo_rate"])
     return Folded(config=cfg, method=name, acc=A, saturated_ticks=[int(q) for q in sat], n_ticks=md.n_ticks,
                   Ts=md.Ts)
 

@@ -1,9 +1,10 @@
 """One sweep run to one row of metrics: ``run_point`` and the row metrics (``ROW_METRICS``).
 
-``run_point`` is the only place a sweep simulates and measures.  A teleoperation run whose
-metrics are all in ``ONLINE`` runs without per-tick logs: the compiled loop folds each servo row
+``run_point`` is the only place a sweep simulates and measures.  A run of the compiled loop
+(teleoperation, or haptic mode with the point proxy) whose metrics are all in ``ONLINE`` runs
+without per-tick logs: the compiled loop folds each servo row
 into the accumulators of ``pspm.sim.online`` (``pspm.sim.measure``) and the row is read off them.
-Any other run (haptic mode, a MuJoCo VE, or a metric that needs the event log) is simulated with
+Any other run (a MuJoCo VE, or a metric that needs the event log) is simulated with
 its logs (``pspm.sim.simulate``) and measured by ``pspm.analysis`` from the ``Result``.  Both give
 the same values to round-off (tested); ``run_point(..., folded=False)`` forces the logged path.
 
@@ -196,11 +197,22 @@ def _folded_sat(s):
     return fn
 
 
+def _folded_hybrid(fo, criteria):
+    """(8)'s margin min_t W + V(0) [J] (haptic mode; NaN in teleoperation, as the logged metric)."""
+    from pspm.sim.online import F_V0, G_FINITE, H_WMIN
+
+    A = fo.acc
+    if fo.config["mode"] != "haptic" or not A.flags[G_FINITE]:
+        return math.nan
+    return float(A.h[H_WMIN] + A.f[F_V0])
+
+
 def _folded(name):
     """The ``folded`` function of a passthrough metric, or None if it needs the logs."""
     from pspm.sim import online as o
 
-    table = {"passivity_margin": _acc(o.F_MARGIN), "passivity_excess_max": _acc(o.F_EXCESS),
+    table = {"passivity_margin": _acc(o.F_MARGIN), "hybrid_passivity_margin": _folded_hybrid,
+             "passivity_excess_max": _acc(o.F_EXCESS),
              "stored_energy_max": _acc(o.F_VMAX), "energy_in_flight_max": _acc(o.F_FLIGHT_MAX),
              "energy_in_flight_final": _acc(o.F_FLIGHT), "final_abs_x1_minus_x2": _acc(o.F_FINAL_D)}
     for s in (0, 1):
@@ -264,9 +276,11 @@ DEFAULT_METRICS = ("stable", "passive", "passivity_margin", "tracking_rms", "set
 
 
 def folds(cfg, metric_names):
-    """True if ``run_point`` measures this run without logs (teleoperation mode, the point
-    proxy's engine, every metric in ``ONLINE``)."""
-    return cfg["mode"] == "teleop" and all(ROW_METRICS[m].folded is not None for m in metric_names)
+    """True if ``run_point`` measures this run without logs (the compiled loop: teleoperation, or
+    haptic mode with the point proxy, not a MuJoCo VE; every metric in ``ONLINE``)."""
+    if cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco":
+        return False
+    return all(ROW_METRICS[m].folded is not None for m in metric_names)
 
 
 def run_point(cfg, method, metric_names, *, criteria=None, folded=True):
