@@ -25,7 +25,8 @@ state is allocated here; the type of the method's parameters selects it (``coupl
 from collections import namedtuple
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import overload
 
 from pspm.core.sampled import force_change_bound
 from pspm.coupling import interface as method
@@ -72,6 +73,7 @@ from pspm.sim.online import (
     H_W2,
     H_W2ACC,
     H_WMIN,
+    AccH,
     make_acc,
     push_row,
 )
@@ -174,6 +176,21 @@ def make_logs(md, log):
                 np.zeros((nK, 3)), np.zeros((nK, 6, n)))
 
 
+def ve_tracked(A):
+    """True if the accumulators ``A`` are a haptic run's (``sim.online.AccH``): a constant of its
+    type, so the teleoperation loop compiles without the VE updates' bookkeeping."""
+    raise NotImplementedError("compiled code only")
+
+
+@overload(ve_tracked, inline="always")
+def _ve_tracked(A):
+    yes = isinstance(A, types.NamedTuple) and A.instance_class is AccH
+
+    def impl(A):
+        return yes
+    return impl
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def _fold_energy(A, it, V, W, F):
     """Fold the stored energy V, port work W and energy in flight F [J] of row ``it``."""
@@ -233,7 +250,42 @@ def _track_ve(md, P, S, A, kv, x1, v1, yb1, xn, vn, fk, Tk, y, ybar):
         h[H_LOST1] += method.packet_energy(md, P, S, 1, kv)
 
 
-# a call of its own (not inlined): the row's bookkeeping then leaves the tick loop's registers alone
+@njit(cache=True, error_model="numpy", inline="always")
+def _fold_side(md, A, s, it, t, x, v, E, ybar, ke, last, fin):
+    """Fold side s's row (true state x, v (n,), E, ybar (n,), ke): finiteness, min E, the final
+    ke, the positions' stacks; returns (fin, 1/2 |x - ybar|_K^2 summed as the logged metric's)."""
+    f = A.f
+    q = 0.0
+    for i in range(x.shape[0]):
+        d = x[i] - ybar[i]
+        q += md.K[s, i] * d * d
+        if not (np.isfinite(x[i]) and np.isfinite(v[i])):
+            fin = False
+    if not np.isfinite(E):
+        fin = False
+    if E < f[F_EMIN + s]:
+        f[F_EMIN + s] = E
+    if last:
+        f[F_KE + s] = ke
+    push_row(A, s, it, t, x, last)
+    return fin, q
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _fold_tracking(A, x, last):
+    """Fold |x1 - x2|^2 of the row (x (2, n))."""
+    f = A.f
+    d2 = 0.0
+    for i in range(x.shape[1]):
+        d = x[0, i] - x[1, i]
+        d2 += d * d
+    f[F_TRACK] += d2
+    if last:
+        f[F_FINAL_D] = np.sqrt(d2)
+
+
+# calls of their own (not inlined): the row's bookkeeping then leaves the tick loop's registers alone.
+# (Written out, not with _fold_side: with the helpers this one ran 4 ms slower per 20 s run.)
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _track(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
     """Fold servo row ``it`` (t [s]) of both sides into the accumulators ``A`` (``sim.online``):
@@ -245,18 +297,10 @@ def _track(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
     last = it == md.n_ticks - 1
     fin = A.flags[G_FINITE]
     net = 0.0
-    net0 = 0.0
     tv0 = 0.0; tv1 = 0.0; ke0 = 0.0; ke1 = 0.0; st0 = 0.0; st1 = 0.0
-    haptic = md.haptic
     for s in range(2):
-        if haptic and s == 1:       # the proxy, as logged: its state, and 1/2 M2 v^2
-            E, Sv, Ni, No = method.log_values(md, P, S, 1, x[1], y, ybar)
-            ke = 0.0
-            for i in range(n):
-                ke += 0.5 * md.mp[1, i] * v[1, i] * v[1, i]
-        else:
-            E, Sv, Ni, No = method.log_values(md, P, S, s, r[s], y, ybar)
-            ke = kinetic_energy(md.model[s], md.mp[s], x[s], v[s], M)
+        E, Sv, Ni, No = method.log_values(md, P, S, s, r[s], y, ybar)
+        ke = kinetic_energy(md.model[s], md.mp[s], x[s], v[s], M)
         q = 0.0
         for i in range(n):
             d = x[s, i] - ybar[i]
@@ -271,19 +315,13 @@ def _track(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
         else:
             tv1 = tv; ke1 = ke; st1 = Sv
         net += No - Ni
-        if s == 0:
-            net0 = net
         if E < f[F_EMIN + s]:
             f[F_EMIN + s] = E
         if last:
             f[F_KE + s] = ke
         push_row(A, s, it, t, x[s], last)
     A.flags[G_FINITE] = fin
-    if haptic:                      # waits for the VE updates of the coming quarter period
-        h = A.h
-        h[H_PEND] = 1.0; h[H_IT] = it; h[H_TROW] = t; h[H_TV0] = tv0; h[H_W0] = Wc[0]
-        h[H_F0] = net0 - f[F_LOST]
-    else:
+    if True:
         F = net - f[F_LOST]
         if A.flags[G_SPRING]:
             V = F
@@ -291,7 +329,20 @@ def _track(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
             V += tv1
         else:
             V = (ke0 + ke1) + (st0 + st1) + F
-        _fold_energy(A, it, V, Wc[0] + Wc[1], F)
+        W = Wc[0] + Wc[1]
+        if it == 0:
+            f[F_V0] = V
+        m = f[F_V0] + W - V
+        if m < f[F_MARGIN]:
+            f[F_MARGIN] = m
+        e = V - f[F_V0] - W
+        if e > f[F_EXCESS]:
+            f[F_EXCESS] = e
+        if V > f[F_VMAX]:
+            f[F_VMAX] = V
+        if F > f[F_FLIGHT_MAX]:
+            f[F_FLIGHT_MAX] = F
+        f[F_FLIGHT] = F
     d2 = 0.0
     for i in range(n):
         d = x[0, i] - x[1, i]
@@ -299,6 +350,28 @@ def _track(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
     f[F_TRACK] += d2
     if last:
         f[F_FINAL_D] = np.sqrt(d2)
+
+
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _track_haptic(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
+    """``_track`` in haptic mode: the device's row and the proxy's (its state and 1/2 M2 v^2, as
+    logged); the row's energy waits for the VE updates of the coming quarter servo period
+    (``_complete_row``)."""
+    last = it == md.n_ticks - 1
+    fin = A.flags[G_FINITE]
+    E0, _, Ni0, No0 = method.log_values(md, P, S, 0, r[0], y, ybar)
+    ke0 = kinetic_energy(md.model[0], md.mp[0], x[0], v[0], M)
+    fin, q0 = _fold_side(md, A, 0, it, t, x[0], v[0], E0, ybar, ke0, last, fin)
+    E1, _, _, _ = method.log_values(md, P, S, 1, x[1], y, ybar)
+    ke1 = 0.0
+    for i in range(x.shape[1]):
+        ke1 += 0.5 * md.mp[1, i] * v[1, i] * v[1, i]
+    fin, _ = _fold_side(md, A, 1, it, t, x[1], v[1], E1, ybar, ke1, last, fin)
+    A.flags[G_FINITE] = fin
+    h = A.h
+    h[H_PEND] = 1.0; h[H_IT] = it; h[H_TROW] = t; h[H_TV0] = ke0 + 0.5 * q0 + E0; h[H_W0] = Wc[0]
+    h[H_F0] = (No0 - Ni0) - A.f[F_LOST]
+    _fold_tracking(A, x, last)
 
 
 @njit(cache=True)
@@ -338,7 +411,7 @@ def run_loop(md, ch, P, log):
 
 
 @njit(cache=True)
-def run_metrics(md, ch, P, lost, spring, eps):
+def run_metrics(md, ch, P, A):
     """Simulate like ``run_loop`` without logs, folding every servo row into the accumulators of
     ``sim.online`` (teleoperation mode).
 
@@ -346,13 +419,9 @@ def run_metrics(md, ch, P, lost, spring, eps):
     ----------
     md, ch, P :
         As ``run_loop``.
-    lost : ndarray of bool, shape (2, m)
-        Packet q of side s has no copy that arrives (``sim.online.make_acc``).
-    spring : bool
-        The stored energy of pspm and pd (coupling spring on the true positions + E); else the
-        method's storage S.
-    eps : float
-        A quarter servo period [s] (haptic mode: ``sim.online.make_acc``).
+    A : sim.online.Acc or AccH
+        The accumulators (``sim.online.accumulators``: the lost packets, which stored energy, a
+        quarter servo period; ``AccH`` for a haptic run), filled in place.
 
     Returns
     -------
@@ -365,9 +434,8 @@ def run_metrics(md, ch, P, lost, spring, eps):
     lg = make_logs(md, False)
     S = method.make_state(md, P, ch.n_sent, False)
     D = make_data(md, ch)
-    A = make_acc(md, lost, spring, True, eps)
     _ticks(md, ch, P, S, D, lg, False, A)
-    if A.h[H_PEND] > 0.0:            # haptic mode: the last row
+    if ve_tracked(A) and A.h[H_PEND] > 0.0:      # haptic mode: the last row
         _complete_row(A)
     return S, D.stats, D.sat, A
 
@@ -411,7 +479,7 @@ def _ticks(md, ch, P, S, D, lg, log, A):
             if haptic and s == 1:
                 # -- VE updates due by this tick (one, or several if T_k < the servo period)
                 while kv < nK and md.ve_t[kv] <= t + 1e-12:
-                    if track and A.h[H_PEND] > 0.0 and md.ve_t[kv] > A.h[H_TROW] + A.h[H_EPS]:
+                    if ve_tracked(A) and track and A.h[H_PEND] > 0.0 and md.ve_t[kv] > A.h[H_TROW] + A.h[H_EPS]:
                         _complete_row(A)          # the previous row's updates are all in
                     tk = md.ve_t[kv]
                     copy(x[1], xn); copy(v[1], vn)
@@ -427,7 +495,7 @@ def _ticks(md, ch, P, S, D, lg, log, A):
                     method.ve_dissipate(md, P, S, step_dissipation(B[1], v[1], vn, Tk))
                     for i in range(n):
                         tau[1, i] = -B[1, i] * 0.5 * (v[1, i] + vn[i]) - K[1, i] * (0.5 * (x[1, i] + xn[i]) - yb1[i])
-                    if track:
+                    if ve_tracked(A) and track:
                         _track_ve(md, P, S, A, kv, x[1], v[1], yb1, xn, vn, fk, Tk, yl, ybl)
                     if log:
                         E, _, _, _ = method.log_values(md, P, S, 1, x[1], yl, ybl)
@@ -436,7 +504,7 @@ def _ticks(md, ch, P, S, D, lg, log, A):
                         copy(lg.vex[kv, VEX_VN], vn); copy(lg.vex[kv, VEX_F], fk); copy(lg.vex[kv, VEX_YB], yb1)
                         n_ve = kv + 1
                     kv += 1
-                if track and A.h[H_PEND] > 0.0:
+                if ve_tracked(A) and track and A.h[H_PEND] > 0.0:
                     _complete_row(A)              # every update within its quarter period has run
                 if log:
                     copy(lg.x[1, it], x[1]); copy(lg.v[1, it], v[1]); copy(lg.f[1, it], fk); copy(lg.tau[1, it], tau[1])
@@ -507,7 +575,10 @@ def _ticks(md, ch, P, S, D, lg, log, A):
                 copy(lg.xr[s, it], r[s]); copy(lg.vr[s, it], vr[s])
                 lg.ke[s, it] = kinetic_energy(model[s], mpar[s], x[s], v[s], Msc)
         if track:
-            _track(md, P, S, A, it, t, x, v, r, yl, ybl, Msc, Wc)
+            if ve_tracked(A):
+                _track_haptic(md, P, S, A, it, t, x, v, r, yl, ybl, Msc, Wc)
+            else:
+                _track(md, P, S, A, it, t, x, v, r, yl, ybl, Msc, Wc)
         # -- plants over the tick, the applied control held (zero-order hold)
         if pair:                  # two 1-DOF point masses: their substeps interleaved, the same arithmetic
             xs2[0, 0] = x[0, 0]

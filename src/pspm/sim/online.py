@@ -92,6 +92,17 @@ def make_acc(md, lost, spring, track, eps):
                t_tail=(md.n_ticks - 1) * md.Ts - 2.0, flags=flags)
 
 
+#: ``Acc`` of a haptic run: the same fields; its own type compiles the loop with the VE updates'
+#: bookkeeping, which the teleoperation loop (``Acc``) leaves out entirely (``engine.ve_tracked``)
+AccH = namedtuple("AccH", Acc._fields)
+
+
+def accumulators(md, lost, spring, eps):
+    """The accumulators of a run of ``md`` (``make_acc``), as ``AccH`` in haptic mode."""
+    A = make_acc(md, np.asarray(lost, np.bool_), bool(spring), True, float(eps))
+    return AccH(*A) if md.haptic else A
+
+
 @njit(cache=True, inline="always")
 def push_row(A, s, it, t, x, last):
     """Fold side s's true position x (n,) [m] at row ``it`` (time t [s]) into the stacks, the

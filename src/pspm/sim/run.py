@@ -194,8 +194,10 @@ def measure(cfg, method=None):
                           "compiled loop's runs")
     name = method_of(cfg, method)
     (md, ch, P), sch = prepare(cfg, name)
-    S, stats, sat, A = engine.run_metrics(md, ch, P, lost_packets(sch), METHODS[name].module == "pspm",
-                                          0.25 / cfg["servo_rate"])
+    from pspm.sim.online import accumulators
+
+    A = accumulators(md, lost_packets(sch), METHODS[name].module == "pspm", 0.25 / cfg["servo_rate"])
+    S, stats, sat, A = engine.run_metrics(md, ch, P, A)
     return Folded(config=cfg, method=name, acc=A, saturated_ticks=[int(q) for q in sat], n_ticks=md.n_ticks,
                   Ts=md.Ts)
 
