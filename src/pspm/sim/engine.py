@@ -321,28 +321,14 @@ def _track(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
             f[F_KE + s] = ke
         push_row(A, s, it, t, x[s], last)
     A.flags[G_FINITE] = fin
-    if True:
-        F = net - f[F_LOST]
-        if A.flags[G_SPRING]:
-            V = F
-            V += tv0
-            V += tv1
-        else:
-            V = (ke0 + ke1) + (st0 + st1) + F
-        W = Wc[0] + Wc[1]
-        if it == 0:
-            f[F_V0] = V
-        m = f[F_V0] + W - V
-        if m < f[F_MARGIN]:
-            f[F_MARGIN] = m
-        e = V - f[F_V0] - W
-        if e > f[F_EXCESS]:
-            f[F_EXCESS] = e
-        if V > f[F_VMAX]:
-            f[F_VMAX] = V
-        if F > f[F_FLIGHT_MAX]:
-            f[F_FLIGHT_MAX] = F
-        f[F_FLIGHT] = F
+    F = net - f[F_LOST]
+    if A.flags[G_SPRING]:
+        V = F
+        V += tv0
+        V += tv1
+    else:
+        V = (ke0 + ke1) + (st0 + st1) + F
+    _fold_energy(A, it, V, Wc[0] + Wc[1], F)
     d2 = 0.0
     for i in range(n):
         d = x[0, i] - x[1, i]
