@@ -301,6 +301,12 @@ def _cmd_teleop(a):
     return 0
 
 
+def _cmd_export(a):
+    from pspm.interop.mcap_export import cli
+
+    return cli(a)
+
+
 def _parser():
     p = argparse.ArgumentParser(prog="pspm", description="Passive set-position modulation: simulate, "
                                 "reproduce the paper, benchmark.")
@@ -395,6 +401,10 @@ def _parser():
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     k = sub.add_parser("keygen", help="write a fresh random pre-shared key to a new file (mode 0600)")
     k.add_argument("file", help="the key file to create (never overwritten)")
+    ex = sub.add_parser("export", help="a run directory as one MCAP file (Foxglove opens it)")
+    ex.add_argument("run_dir", help="a run directory of pspm run, pspm side or pspm teleop")
+    ex.add_argument("--format", default="mcap", help="the file format (mcap)")
+    ex.add_argument("--out", default=None, help="the file to write (default RUN_DIR/run.mcap)")
     return p
 
 
@@ -429,7 +439,7 @@ def main(argv=None):
         a = _parser().parse_args(argv)
     cmds = {"list": _cmd_list, "run": _cmd_run, "compare": _cmd_compare, "reproduce": _cmd_reproduce,
             "bench": _cmd_bench, "side": _cmd_side, "teleop": _cmd_teleop, "keygen": _cmd_keygen, "sweep": _cmd_sweep,
-            "sweep-plot": _cmd_sweep_plot}
+            "sweep-plot": _cmd_sweep_plot, "export": _cmd_export}
     try:
         return cmds[a.cmd](a)
     except ConfigError as exc:
