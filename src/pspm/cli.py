@@ -307,6 +307,12 @@ def _cmd_export(a):
     return cli(a)
 
 
+def _cmd_devices(a):
+    from pspm.runtime.device_status import cli
+
+    return cli(a)
+
+
 def _parser():
     p = argparse.ArgumentParser(prog="pspm", description="Passive set-position modulation: simulate, "
                                 "reproduce the paper, benchmark.")
@@ -343,10 +349,10 @@ def _parser():
                     help="pre-shared key, >= 64 hex digits, mode 0600 (`pspm keygen FILE`; else $PSPM_KEY)")
     sd.add_argument("--insecure", action="store_true",
                     help="no key (a public one): loopback only, energy credit capped")
-    sd.add_argument("--device", default="sim", choices=("sim", "simhw", "openhaptics"),
+    sd.add_argument("--device", default="sim", choices=("sim", "simhw", "openhaptics", "forcedimension"),
                     help="device backend: sim (simulated time), simhw (the simulated plant as hardware: its "
                     "physics follow the host clock, a stall is a long tick under the held force, cut by "
-                    "device.watchdog), openhaptics")
+                    "device.watchdog), openhaptics, forcedimension")
     sd.add_argument("--seed", type=int, default=None)
     sd.add_argument("--duration", type=_duration, default=None, help="override the scenario's duration [s]")
     sd.add_argument("--progress", action="store_true", help="write OUT/progress.json twice a second")
@@ -401,6 +407,7 @@ def _parser():
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     k = sub.add_parser("keygen", help="write a fresh random pre-shared key to a new file (mode 0600)")
     k.add_argument("file", help="the key file to create (never overwritten)")
+    sub.add_parser("devices", help="the device backends and whether each can run here")
     ex = sub.add_parser("export", help="a run directory as one MCAP file (Foxglove opens it)")
     ex.add_argument("run_dir", help="a run directory of pspm run, pspm side or pspm teleop")
     ex.add_argument("--format", default="mcap", help="the file format (mcap)")
@@ -439,7 +446,8 @@ def main(argv=None):
         a = _parser().parse_args(argv)
     cmds = {"list": _cmd_list, "run": _cmd_run, "compare": _cmd_compare, "reproduce": _cmd_reproduce,
             "bench": _cmd_bench, "side": _cmd_side, "teleop": _cmd_teleop, "keygen": _cmd_keygen, "sweep": _cmd_sweep,
-            "sweep-plot": _cmd_sweep_plot, "export": _cmd_export}
+            "sweep-plot": _cmd_sweep_plot, "export": _cmd_export,
+            "devices": _cmd_devices}
     try:
         return cmds[a.cmd](a)
     except ConfigError as exc:

@@ -9,7 +9,8 @@ simulated one ``truth()`` (its true x, v: the readings go through its encoder) a
 plant models with ``plant_tick`` (the operator script on the master, the wall on the slave);
 given a ``clock`` it behaves as real hardware: its physics follow that clock with the last force
 held, also while the servo loop stalls (``simhw`` is that device on the host's monotonic clock).
-``openhaptics`` drives a PHANTOM through pyOpenHaptics (optional extra).
+``openhaptics`` drives a PHANTOM through pyOpenHaptics, ``forcedimension`` a Force Dimension device
+through forcedimension-core (optional extras).
 
 The watchdog (``device.watchdog`` [s], default two servo periods, 0: none): a force not renewed
 by a ``command`` within that time is cut to zero, as haptic devices do (Force Dimension's
@@ -254,9 +255,16 @@ def _openhaptics(cfg, side):
                              watchdog=cfg["device"]["watchdog"])
 
 
+def _forcedimension(cfg, side):
+    from pspm.runtime.forcedimension import ForceDimensionDevice
+
+    return ForceDimensionDevice(dof=cfg["dof"], max_force=cfg[SIDE_NAMES[side]]["force_limit"],
+                                watchdog=cfg["device"]["watchdog"], rate=cfg["servo_rate"])
+
+
 def _simhw(cfg, side):
     return SimDevice(cfg, side, clock=time.monotonic)
 
 
 #: device backends by name: f(cfg, side) -> device
-DEVICES = {"sim": SimDevice, "simhw": _simhw, "openhaptics": _openhaptics}
+DEVICES = {"sim": SimDevice, "simhw": _simhw, "openhaptics": _openhaptics, "forcedimension": _forcedimension}
