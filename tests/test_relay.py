@@ -258,7 +258,7 @@ def test_make_schedule_same_draws_as_before(kind, direction):
 def test_make_schedule_signature_and_determinism():
     params = list(inspect.signature(make_schedule).parameters)
     assert params == ["rng", "n_sent", "period", "Ts", "n_ticks", "delay_spec", "loss", "duplicate",
-                      "direction", "send_times"]
+                      "direction", "send_times", "loss_model"]
     spec = {"kind": "uniform", "min": 0.1, "max": 0.7}
     kw = {"n_sent": 300, "period": 0.005, "Ts": 0.001, "n_ticks": 10 ** 6, "delay_spec": spec, "loss": 0.3,
           "duplicate": 0.3}

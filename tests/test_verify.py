@@ -19,7 +19,9 @@ HAPTIC = {"haptic-contact": 20.0, "haptic-push": 15.0}
 # take the VE for the point proxy: README, "A MuJoCo scene as the virtual environment")
 SHIPPED_ON = [n for n in scenario_names() if resolve(n)["pspm"]["enabled"] and resolve(n)["ve"]["engine"] == "proxy"]
 MATRIX = {n: {**DURATION, **HAPTIC}.get(n, min(20.0, resolve(n)["duration"])) for n in SHIPPED_ON}
-NETWORKS = {"net-default": (), "net-lossy": ("network.loss=0.2", "network.duplicate=0.3")}
+# net-lossy: independent loss whatever the scenario's loss model (teleop-wan's is Gilbert-Elliott)
+NETWORKS = {"net-default": (), "net-lossy": ('network.loss_model="bernoulli"', "network.loss=0.2",
+                                             "network.duplicate=0.3")}
 
 
 def strict(name):

@@ -313,6 +313,19 @@ def _cmd_devices(a):
     return cli(a)
 
 
+def _cmd_trace(a):
+    from pspm.network.recorded import format_stats, trace_stats
+    from pspm.scenarios import ConfigError
+
+    if not (math.isfinite(a.one_way) and 0 < a.one_way <= 1):
+        raise ConfigError(f"--one-way: must be in (0, 1], got {a.one_way:g}")
+    try:
+        print("\n".join(format_stats(trace_stats(a.file, one_way=a.one_way))))
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    return 0
+
+
 def _parser():
     p = argparse.ArgumentParser(prog="pspm", description="Passive set-position modulation: simulate, "
                                 "reproduce the paper, benchmark.")
@@ -408,6 +421,10 @@ def _parser():
     k = sub.add_parser("keygen", help="write a fresh random pre-shared key to a new file (mode 0600)")
     k.add_argument("file", help="the key file to create (never overwritten)")
     sub.add_parser("devices", help="the device backends and whether each can run here")
+    tr = sub.add_parser("trace", help="`pspm trace stats FILE`: what a ping -D log or a t, rtt CSV holds")
+    tr.add_argument("action", choices=("stats",))
+    tr.add_argument("file", help="a `ping -D` output or a two-column CSV t, rtt [s]")
+    tr.add_argument("--one-way", type=float, default=0.5, help="one-way delay as a fraction of the round trip (0.5)")
     ex = sub.add_parser("export", help="a run directory as one MCAP file (Foxglove opens it)")
     ex.add_argument("run_dir", help="a run directory of pspm run, pspm side or pspm teleop")
     ex.add_argument("--format", default="mcap", help="the file format (mcap)")
@@ -447,7 +464,7 @@ def main(argv=None):
     cmds = {"list": _cmd_list, "run": _cmd_run, "compare": _cmd_compare, "reproduce": _cmd_reproduce,
             "bench": _cmd_bench, "side": _cmd_side, "teleop": _cmd_teleop, "keygen": _cmd_keygen, "sweep": _cmd_sweep,
             "sweep-plot": _cmd_sweep_plot, "export": _cmd_export,
-            "devices": _cmd_devices}
+            "devices": _cmd_devices, "trace": _cmd_trace}
     try:
         return cmds[a.cmd](a)
     except ConfigError as exc:

@@ -3,7 +3,10 @@
 The master sends to the relay's master-side socket (``listen_master``), the slave to its
 slave-side socket (``listen_slave``).  Each datagram received on one side gets its fate from
 ``pspm.network.channel.draw_copies`` -- the simulator's channel model: duplication, one-way
-delay from the scenario's ``network.delay`` distribution or trace, Bernoulli loss per copy --
+delay from the scenario's ``network.delay`` distribution, trace or recording (``recorded``: by
+the datagram's time since the start), Bernoulli loss per copy or Gilbert-Elliott bursts
+(``network.loss_model = "gilbert"``, one chain per direction; a live ``loss`` switches it to
+Bernoulli loss) --
 and every surviving copy leaves through the *other* side's socket at arrival time + delay, so
 each side sees the relay at the address it sends to.  Datagrams are never parsed (the relay
 holds no key: wire format 2 is sealed end to end): empty, garbage and 64 KiB datagrams are
@@ -44,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pspm.network.channel import draw_copies, load_delay_spec
+from pspm.network.channel import GilbertElliott, draw_copies, load_delay_spec
 from pspm.runtime.wire import DATA, MAGIC, VERSION
 
 DIRECTIONS = ("1->2", "2->1")
@@ -230,8 +233,10 @@ class Relay:
                  queue_bytes=QUEUE_BYTES, control=None):
         net = cfg["network"]
         self._delay = {k: v for k, v in net["delay"].items()}
-        self._spec = load_delay_spec(net["delay"])
+        self._recorded, self._duration = net.get("recorded"), cfg["duration"]
+        self._spec = load_delay_spec(net["delay"], recorded=self._recorded, duration=self._duration)
         self._loss = float(net["loss"])
+        self._ge = [GilbertElliott.from_config(net) for _ in DIRECTIONS]    # None: Bernoulli loss
         self._duplicate = float(net["duplicate"])
         self.partitions = check_partitions(partitions)
         self._clock = clock
@@ -342,7 +347,12 @@ class Relay:
 
     def channel(self):
         """The channel model now: {"delay": {kind, min, max[, file]}, "loss", "duplicate"}."""
-        return {"delay": {k: v for k, v in self._delay.items()}, "loss": self._loss, "duplicate": self._duplicate}
+        ch = {"delay": {k: v for k, v in self._delay.items()}, "loss": self._loss, "duplicate": self._duplicate}
+        if self._ge[0] is not None:
+            g = self._ge[0]
+            ch.update(loss_model="gilbert", gilbert={"p": g.p, "r": g.r, "loss_good": g.loss_good,
+                                                     "loss_bad": g.loss_bad})
+        return ch
 
     def set_channel(self, **change):
         """Change the channel model from the next datagram on (``check_channel``'s fields:
@@ -350,8 +360,10 @@ class Relay:
         nothing changed.  Returns the new channel."""
         new = check_channel(change, self.channel())
         self._delay = new["delay"]
-        self._spec = load_delay_spec(new["delay"])
+        self._spec = load_delay_spec(new["delay"], recorded=self._recorded, duration=self._duration)
         self._loss, self._duplicate = new["loss"], new["duplicate"]
+        if "loss" in change:            # a loss given: Bernoulli loss from now on
+            self._ge = [None for _ in DIRECTIONS]
         self.channel_changes.append((self._clock(), self.channel()))
         return self.channel()
 
@@ -486,7 +498,8 @@ class Relay:
             st["partitioned"] += 1
         else:
             _, delays, lost = draw_copies(self._rng[d], [seq], delay_spec=self._spec, loss=self._loss,
-                                          duplicate=self._duplicate, direction=d)
+                                          duplicate=self._duplicate, direction=d, t_send=[age],
+                                          loss_model=self._ge[d])
             for delay in delays[~lost]:
                 if len(self._queue) >= self._queue_max or self._bytes + len(data) > self._queue_bytes:
                     st["overflow"] += 1           # a flood must not grow the relay's memory
@@ -648,8 +661,12 @@ def _relay_main(a, stop, relays):
                "listen_slave": format_addr(relay.listen_slave_addr),
                "master": format_addr(a.master), "slave": format_addr(a.slave),
                "partitions": [list(w) for w in relay.partitions]}
-        delay = (f"trace {d['file']}" if d["kind"] == "trace"
+        delay = (f"{d['kind']} {d['file']}" if d["kind"] in ("trace", "recorded")
                  else f"{d['kind']} {1e3 * d['min']:g}..{1e3 * d['max']:g} ms")
+        if net.get("loss_model") == "gilbert":
+            g = net["gilbert"]
+            delay += (f", Gilbert-Elliott loss p {g['p']:g}, r {g['r']:g}, loss_good {g['loss_good']:g}, "
+                      f"loss_bad {g['loss_bad']:g}")
         print(f"pspm relay: master -> {doc['listen_master']} -> slave {doc['slave']}; "
               f"slave -> {doc['listen_slave']} -> master {doc['master']}; "
               f"{cfg['name']}: delay {delay}, loss {net['loss']:g}, duplicate {net['duplicate']:g}",

@@ -17,7 +17,8 @@ import numpy as np
 
 from pspm.dynamics.interaction import PHASE_KINDS, tremor_frequencies
 from pspm.dynamics.robots import MODELS
-from pspm.network.channel import DELAYS, read_trace
+from pspm.network.channel import DELAYS, LOSS_MODELS, read_trace
+from pspm.network.recorded import read_recorded
 
 DMIN_MODES = ("range", "samples")
 SAMPLING_MODES = ("held", "continuous")
@@ -124,6 +125,20 @@ SCHEMA = {
     "network.delay.min": Spec("float", 0.1, "minimum one-way delay [s]", lo=0),
     "network.delay.max": Spec("float", 0.7, "maximum one-way delay [s]", lo=0),
     "network.delay.file": Spec("str", "", "delay trace (kind = trace): 1 or 2 columns [s]"),
+    "network.loss_model": Spec("choice", "bernoulli", "copy loss: bernoulli (network.loss per copy) or gilbert "
+                               "(Gilbert-Elliott bursts, network.gilbert.*)", choices=LOSS_MODELS),
+    "network.gilbert.p": Spec("float", 0.01, "Gilbert-Elliott: probability per packet of going good -> bad",
+                              lo=0, hi=1),
+    "network.gilbert.r": Spec("float", 0.3, "Gilbert-Elliott: probability per packet of going bad -> good",
+                              lo=0, hi=1),
+    "network.gilbert.loss_good": Spec("float", 0.0, "Gilbert-Elliott: loss probability in the good state",
+                                      lo=0, hi=1),
+    "network.gilbert.loss_bad": Spec("float", 1.0, "Gilbert-Elliott: loss probability in the bad state",
+                                     lo=0, hi=1),
+    "network.recorded.one_way": Spec("float", 0.5, "kind = recorded: one-way delay as a fraction of the "
+                                     "recorded round trip", gt=0, hi=1),
+    "network.recorded.fit": Spec("choice", "loop", "kind = recorded: loop the recording, or stretch it over the "
+                                 "run", choices=("loop", "stretch")),
     # the real-time runtime only (pspm side, pspm teleop): what a side takes from its peer
     "runtime.power_cap": Spec("float", 5.0, "runtime: largest mean power credited from the peer over 1 s [W]",
                               gt=0, hi=1.0e6),
@@ -396,6 +411,24 @@ def validate(raw, base_dir=None, method=None):
         net["delay"]["file"] = _trace_file("network.delay.file", net["delay"]["file"], base_dir,
                                            "network.delay.kind = 'trace'")
         _read("network.delay.file", net["delay"]["file"])
+    elif net["delay"]["kind"] == "recorded":
+        net["delay"]["file"] = _trace_file("network.delay.file", net["delay"]["file"], base_dir,
+                                           "network.delay.kind = 'recorded'")
+        try:
+            read_recorded(net["delay"]["file"])
+        except ValueError as exc:
+            raise ConfigError(f"network.delay.file: {exc}") from None
+    else:       # the recorded trace's keys only where they are used (older run directories stay as they were)
+        del net["recorded"]
+    if net["loss_model"] == "gilbert":
+        g = net["gilbert"]
+        if g["p"] + g["r"] <= 0:
+            raise ConfigError("network.gilbert.r: p + r must be > 0 (else the chain never moves), got p = r = 0")
+        if net["loss"] != 0:
+            raise ConfigError(f"network.loss: must be 0 with network.loss_model = 'gilbert' (the loss is "
+                              f"network.gilbert.loss_good, loss_bad), got {net['loss']:g}")
+    else:       # Bernoulli loss, the default: the resolved config as it always was
+        del net["loss_model"], net["gilbert"]
     for table, owner in METHOD_TABLES.items():
         if owner != method:
             del out[table]

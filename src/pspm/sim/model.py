@@ -12,7 +12,7 @@ import numpy as np
 from pspm.dynamics.interaction import PHASE_KINDS
 from pspm.dynamics.robots import MODELS
 from pspm.dynamics.sensor import velocity_alpha
-from pspm.network.channel import load_delay_spec, make_schedule, read_trace
+from pspm.network.channel import GilbertElliott, load_delay_spec, make_schedule, read_trace
 
 SIDES = ("master", "slave")
 
@@ -95,7 +95,7 @@ def schedules(cfg, n_ticks, Ts, ve_t=None):
     not depend on the coupling method: every method of a seed sees the same channel."""
     net = cfg["network"]
     rng = np.random.default_rng(cfg["seed"])
-    spec = load_delay_spec(net["delay"])
+    spec = load_delay_spec(net["delay"], recorded=net.get("recorded"), duration=cfg["duration"])
     period = net["period"]
     n_sent = int(np.floor(cfg["duration"] / period - 1e-9)) + 1
     out = []
@@ -103,7 +103,8 @@ def schedules(cfg, n_ticks, Ts, ve_t=None):
         ve = ve_t if (d == 1 and ve_t is not None) else None
         out.append(make_schedule(rng, n_sent=n_sent if ve is None else len(ve), period=period, Ts=Ts,
                                  n_ticks=n_ticks, delay_spec=spec, loss=net["loss"],
-                                 duplicate=net["duplicate"], direction=d, send_times=ve))
+                                 duplicate=net["duplicate"], direction=d, send_times=ve,
+                                 loss_model=GilbertElliott.from_config(net)))
     return out
 
 
