@@ -194,6 +194,10 @@ def _dashboard_args(p):
                    help="with --dashboard: the address to bind (default 127.0.0.1); anywhere but loopback the URL "
                    "carries a random access token, and a request without it gets 403")
     p.add_argument("--open", action="store_true", help="with --dashboard: open the page in the web browser")
+    p.add_argument("--foxglove", action="store_true", help="instead of --dashboard: stream the run live to Foxglove "
+                   "(a WebSocket server on 127.0.0.1; the 'foxglove' extra); the run starts at once")
+    p.add_argument("--foxglove-port", type=_int_arg("--foxglove-port"), default=None, metavar="P",
+                   help="with --foxglove: its TCP port (default 8766; 0: any free port)")
 
 
 def _duration(text):
@@ -233,12 +237,14 @@ def _cmd_sweep_plot(a):
 
 
 def _cmd_side(a):
+    from pspm.interop.foxglove_live import check, run_side
     from pspm.runtime.side import side_main
 
-    return side_main(a)
+    return run_side(a, side_main) if check(a) else side_main(a)
 
 
 def _cmd_teleop(a):
+    from pspm.interop.foxglove_live import check as fox_check
     from pspm.runner import format_summary
     from pspm.runtime.teleop import teleop
     from pspm.scenarios import ConfigError
@@ -276,7 +282,7 @@ def _cmd_teleop(a):
         dashboard = {"host": a.dashboard_host, "port": a.port, "open": a.open}
     res, pair = teleop(a.scenario, a.out, overrides=a.set, seed=a.seed, partitions=parts, plot=not a.no_plot,
                        device=a.device, realtime=a.realtime, realtime_priority=a.realtime_priority,
-                       dashboard=dashboard)
+                       dashboard=dashboard, foxglove={"port": a.foxglove_port} if fox_check(a) else None)
     print(f"{res.config['name']}: {res.config['duration']:g} s in real time over UDP -> {a.out}")
     print(format_summary(pair["metrics"]))
     for d, st in pair["metrics"]["network"].items():

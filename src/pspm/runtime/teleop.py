@@ -144,14 +144,16 @@ def _progress_line(out, t_total):
 
 
 def teleop(scenario, out, *, overrides=(), seed=None, partitions=(), plot=True, quiet=False,
-           python=sys.executable, device="sim", realtime=False, realtime_priority=None, dashboard=None):
+           python=sys.executable, device="sim", realtime=False, realtime_priority=None, dashboard=None,
+           foxglove=None):
     """Run master, relay and slave; returns (merged Result, pair summary dict).
 
     ``device``: the sides' backend (``sim``, ``simhw``); ``realtime``: both sides with
     ``--realtime`` (and ``--realtime-priority``), the slave pinned to the last CPU this process
     may use and the master to the one before (the same one on a single CPU).  ``dashboard``:
     None, or {"host", "port", "open"}: the live dashboard in a process of its own (its URL
-    printed), the sides waiting for its Start, the relay taking its live channel changes."""
+    printed), the sides waiting for its Start, the relay taking its live channel changes.
+    ``foxglove``: None, or {"port"}: instead, the live Foxglove bridge (``pspm.interop.foxglove_live``)."""
     from pspm.dashboard.launch import check_mouse
     from pspm.scenarios import ConfigError, resolve
 
@@ -162,7 +164,15 @@ def teleop(scenario, out, *, overrides=(), seed=None, partitions=(), plot=True, 
         raise ConfigError(str(exc)) from None
     with contextlib.ExitStack() as stack:
         dash = None
-        if dashboard is not None:
+        if foxglove is not None:
+            from pspm.interop.foxglove_live import FoxgloveLive
+
+            if cfg["operator"]["mode"] == "mouse":
+                raise ConfigError("operator.mode: 'mouse' needs --dashboard (Foxglove has no pointer for the hand)")
+            dash = stack.enter_context(FoxgloveLive(roles=("master", "slave"), port=foxglove.get("port"),
+                                                    python=python))
+            print(f"foxglove: {dash.url} (open it in Foxglove: Open connection, Foxglove WebSocket)", flush=True)
+        elif dashboard is not None:
             from pspm.dashboard import require
             from pspm.dashboard.launch import Dashboard
 
@@ -211,7 +221,7 @@ def _teleop(cfg, scenario, out, overrides, seed, partitions, plot, quiet, python
     relay = [python, "-m", "pspm", "relay", "--config", str(scenario), *sets,
              "--listen-master", f"{loop}:{r_master}", "--listen-slave", f"{loop}:{r_slave}",
              "--master", f"{loop}:{p_master}", "--slave", f"{loop}:{p_slave}", "--stats", str(out / "relay.json")]
-    if dash is not None:
+    if dash is not None and dash.relay_path is not None:
         relay += ["--control", dash.relay_path]
     for t0, t1 in partitions:      # counted from the first datagram: the sides start later
         relay += ["--partition", f"{t0}:{t1}", "--partition-from", "first"]

@@ -1,0 +1,194 @@
+"""``--foxglove``: the bridge republishes a side's snapshots over the Foxglove WebSocket protocol.
+
+A real bridge process (``FoxgloveLive``, port 0) and a real side loop in this process, linked to
+it (the slave of ``test_side_loop``'s fake network, on the host's clock for 1.5 s): a WebSocket
+client speaking the protocol (``foxglove.sdk.v1``: serverInfo, advertise, subscribe, binary
+message data) decodes what it receives, and each servo sample, energy and packet message must
+equal the side's own logs exactly.  A client that never reads does not hold the bridge up.
+Skips without foxglove-sdk (the ``foxglove`` extra) or websockets.
+"""
+import asyncio
+import base64
+import json
+import os
+import socket
+import struct
+import threading
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("foxglove", reason="the 'foxglove' extra")
+websockets = pytest.importorskip("websockets")
+
+from test_side_loop import cfg_of, make_side  # noqa: E402
+
+from pspm.interop.foxglove_live import Bridge, FoxgloveLive, check  # noqa: E402
+from pspm.runtime.dashlink import SideLink  # noqa: E402
+from pspm.scenarios import ConfigError  # noqa: E402
+
+PROTOCOL = "foxglove.sdk.v1"
+
+
+class HostClock:
+    """test_side_loop's fake clock's interface on the host's monotonic clock."""
+
+    clock, sleep = staticmethod(time.monotonic), staticmethod(time.sleep)
+
+    @property
+    def now(self):
+        return time.monotonic()
+
+
+async def _collect(port, until, out, ready):
+    async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[PROTOCOL], max_size=None) as ws:
+        assert ws.subprotocol == PROTOCOL
+        chans, subs, nsub = {}, {}, 0
+        ready.set()
+        while not until.is_set() or True:
+            try:
+                m = await asyncio.wait_for(ws.recv(), 0.5)
+            except TimeoutError:
+                if until.is_set():
+                    return
+                continue
+            if isinstance(m, str):
+                d = json.loads(m)
+                if d["op"] == "advertise":
+                    new = []
+                    for c in d["channels"]:
+                        chans[c["id"]] = c
+                        nsub += 1
+                        subs[nsub] = c
+                        new.append({"id": nsub, "channelId": c["id"]})
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": new}))
+                continue
+            op, sub, log_time = struct.unpack_from("<BIQ", m)
+            assert op == 1
+            c = subs[sub]
+            out.setdefault(c["topic"], []).append((log_time, json.loads(m[13:]), c))
+
+
+def test_live_messages_equal_the_sides_logs():
+    cfg = cfg_of("duration=5.0")
+    with FoxgloveLive(roles=("slave",), port=0) as fl:
+        assert fl.url == f"ws://127.0.0.1:{fl.port}" and fl.relay_path is None
+        got, until, ready = {}, threading.Event(), threading.Event()
+        th = threading.Thread(target=lambda: asyncio.run(_collect(fl.port, until, got, ready)))
+        th.start()
+        assert ready.wait(10)
+        s, peer, net = make_side(cfg, 2, HostClock())
+        s.link = SideLink(fl.dir, "slave")           # waits for the bridge's start
+        now = time.monotonic()
+        for q in range(100):                          # the peer's data: the session goes live, packets are sent
+            net.deliver(now + 0.5 + 0.01 * q, peer.seal(now + 0.5 + 0.01 * q, (-0.05,), 0.0))
+        with s:
+            s.run(duration=1.5)
+            s.link.finish(s)
+        time.sleep(0.5)
+        until.set()
+        th.join(10)
+        servo = s.servo.data()
+        cols = s.servo.cols
+        sent = s.packets.sent_rows()
+    rows = {float(r[0]): r for r in servo}
+    msgs = got["/slave/servo"]
+    assert len(msgs) > 0.5 * len(servo) / 10             # most of the samples of every 10th tick
+    fields = ["t", "x2", "f2", "y2", "ybar2", "E2"]
+    for log_time, m, c in msgs:
+        assert list(m) == fields and c["encoding"] == "json" and c["schemaEncoding"] == "jsonschema"
+        assert c["schemaName"] == "pspm.slave.servo"
+        r = rows[m["t"]]                                   # a tick the side logged, exactly
+        assert [m[f] for f in fields] == [float(r[cols.index(f)]) for f in fields]
+        assert log_time == round(m["t"] * 1e9)
+    ts = [m["t"] for _, m, _ in msgs]
+    assert ts == sorted(ts) and len(set(np.round(np.diff(ts), 6))) <= 3     # 10 ms apart, gaps only if dropped
+    for _, m, _ in got["/slave/energy"]:
+        assert m["E"] == float(rows[m["t"]][cols.index("E2")])
+    by_seq = {int(q["seq"]): q for q in sent if q["sent"]}
+    pk = got.get("/slave/packets_sent", [])
+    assert pk and all(m["session"] == f"{int(by_seq[m['seq']]['session']):016x}" and
+                      m["t_send"] == float(by_seq[m["seq"]]["t_send"]) and m["dE"] == float(by_seq[m["seq"]]["dE"])
+                      for _, m, _ in pk)
+    states = [m["state"] for _, m, _ in got["/slave/state"]]
+    assert "running" in states and states[-1] == "done"
+
+
+def _stalled_client(port):
+    """A WebSocket client that subscribes to everything advertised so far and then never reads."""
+    sk = socket.create_connection(("127.0.0.1", port))
+    sk.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    key = base64.b64encode(os.urandom(16)).decode()
+    sk.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\nSec-WebSocket-Protocol: {PROTOCOL}\r\n\r\n"
+                ).encode())
+    buf = b""
+    while b"\r\n\r\n" not in buf:
+        buf += sk.recv(4096)
+    assert b" 101 " in buf.split(b"\r\n", 1)[0]
+    payload = json.dumps({"op": "subscribe", "subscriptions": [{"id": i, "channelId": i} for i in range(1, 5)]})
+    mask = os.urandom(4)
+    data = bytes(b ^ mask[i % 4] for i, b in enumerate(payload.encode()))
+    sk.sendall(bytes([0x81, 0x80 | 126]) + struct.pack(">H", len(data)) + mask + data)
+    return sk
+
+
+def test_a_client_that_never_reads_does_not_hold_the_bridge(tmp_path):
+    d = tmp_path / "link"
+    d.mkdir(mode=0o700)
+    b = Bridge(str(d), ("master",), port=0)
+    th = None
+    try:
+        stop = threading.Event()
+        th = threading.Thread(target=b.serve, kwargs={"stop": stop.is_set})
+        th.start()
+        tx = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        tx.bind(str(d / "master.sock"))
+        tx.connect(str(d / "dash.sock"))
+        tx.setblocking(False)
+        rows = [[0.01 * i, -0.05, 0.1, -0.05, -0.05, 0.015] for i in range(10)]
+
+        def snap(k):
+            return json.dumps({"v": 1, "role": "master", "side": 1, "state": "running", "t": 0.2 * k, "rows": rows,
+                               "K": [100.0], "E": 0.015, "Ebar": 0.03, "ke": 0.0, "W": 0.0, "spring": 0.0,
+                               "energy_sent": 0.0, "energy_credited": 0.0, "energy_discarded": 0.0, "misses": 0,
+                               "sent": k, "session": True, "pk_sent": []}).encode()
+        tx.send(snap(0))
+        deadline = time.monotonic() + 5
+        while b.messages < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        sk = _stalled_client(b.port)                      # subscribed to the channels, never reads
+        n, dropped, worst = 2000, 0, 0.0
+        for k in range(1, n + 1):
+            t0 = time.perf_counter()
+            try:
+                tx.send(snap(k))
+            except BlockingIOError:
+                dropped += 1                              # the side's rule: dropped, never waited for
+            worst = max(worst, time.perf_counter() - t0)
+            time.sleep(0.001)                             # ~1000 snapshots a second: 20 times a side's rate
+        deadline = time.monotonic() + 20
+        while b.snapshots < n + 1 - dropped and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert b.snapshots == n + 1 - dropped             # the bridge took every snapshot that was sent
+        assert b.messages >= 12 * b.snapshots             # and published it (10 rows, energy, state each)
+        assert dropped <= n // 20 and worst < 0.01        # (a busy host may drop a few: the queue holds 10)
+        sk.close()
+        stop.set()
+    finally:
+        if th is not None:
+            th.join(5)
+        b.close()
+
+
+def test_options_checked():
+    class A:
+        foxglove, foxglove_port, dashboard = False, 9000, False
+    with pytest.raises(ConfigError, match="^--foxglove-port: only with --foxglove"):
+        check(A())
+    A.foxglove, A.dashboard = True, True
+    with pytest.raises(ConfigError, match="^--foxglove: not with --dashboard"):
+        check(A())
+    with pytest.raises(ConfigError, match="^--foxglove-port: must be in 0..65535"):
+        FoxgloveLive(roles=("master",), port=70000)
