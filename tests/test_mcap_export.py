@@ -16,6 +16,10 @@ import re
 import pytest
 
 mcap_reader = pytest.importorskip("mcap.reader", reason="the 'mcap' extra")
+try:
+    import jsonschema          # not a dependency: where it is installed, the schemas are checked too
+except ImportError:
+    jsonschema = None
 
 from conftest import run_cli  # noqa: E402
 from test_side_loop import T0, FakeClock, cfg_of, make_side  # noqa: E402
@@ -115,8 +119,11 @@ def test_simulated_run_exported_exactly(tmp_path, scenario, sets):
         checked += check_table(msgs, p, TCOL[p.stem])
     assert sorted(checked) == sorted(msgs)           # no channel the CSVs do not hold
     assert ("/slave/ve" in msgs) == (scenario == "haptic-contact")
-    for enc, menc, schema in chans.values():
+    for topic, (enc, menc, schema) in chans.items():
         assert (enc, menc) == ("jsonschema", "json") and schema["type"] == "object"
+        if jsonschema is not None:        # every message is an instance of its channel's schema
+            for _, _, m in msgs[topic][:200]:
+                jsonschema.validate(m, schema)
     summ = json.loads((run / "summary.json").read_text())
     assert meta["config"] == flatten(summ["config"]) and meta["metrics"] == flatten(summ["metrics"])
     assert json.loads(meta["config"]["master.K"]) == summ["config"]["master"]["K"]
