@@ -46,7 +46,7 @@ def read_mcap(path):
     """{topic: [(log_time, publish_time, message dict)]}, metadata {name: dict}, attachments
     {name: bytes}, {topic: (schema encoding, message encoding, schema dict)}."""
     with open(path, "rb") as fh:
-        r = mcap_reader.make_reader(fh)
+        r = mcap_reader.make_reader(fh, validate_crcs=True)
         msgs, chans = {}, {}
         for schema, channel, message in r.iter_messages(log_time_order=True):
             msgs.setdefault(channel.topic, []).append((message.log_time, message.publish_time,
@@ -54,6 +54,9 @@ def read_mcap(path):
             chans[channel.topic] = (schema.encoding, channel.message_encoding, json.loads(schema.data))
         for channel in r.get_summary().channels.values():     # channels without a message too
             msgs.setdefault(channel.topic, [])
+        stats = r.get_summary().statistics          # the summary section agrees with the messages
+        assert stats.message_count == sum(map(len, msgs.values()))
+        assert stats.channel_count == len(msgs)
         meta = {m.name: dict(m.metadata) for m in r.iter_metadata()}
         att = {a.name: bytes(a.data) for a in r.iter_attachments()}
     return msgs, meta, att, chans

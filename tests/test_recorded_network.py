@@ -218,3 +218,15 @@ def test_pspm_trace_stats_and_the_shipped_scenario(tmp_path, capsys):
     assert m["config"]["network"]["loss_model"] == "gilbert"
     net = m["metrics"]["network"]["1->2"]
     assert net["lost"] > 0 and net["sent"] == 400
+
+
+def test_relay_delays_from_a_recording(tmp_path):
+    f = tmp_path / "rtt.csv"
+    f.write_text("t,rtt\n0,0.06\n0.5,0.06\n")           # one-way 30 ms throughout
+    cfg = resolve("contact", ['network.delay.kind="recorded"', f'network.delay.file="{f}"'], seed=2)
+    with running_relay(cfg) as (relay, master, slave):
+        send_paced(master, relay.listen_master_addr, 40)
+        rows = drain(relay, slave, "1->2", 40)
+    assert len(rows) == 40                               # no loss in this config
+    lat = np.array([t_rx - t_tx for _, t_tx, t_rx, _ in rows])
+    assert lat.min() >= 0.03 - 1e-3 and np.median(lat) < 0.03 + 0.02
