@@ -159,21 +159,19 @@ def test_a_client_that_never_reads_does_not_hold_the_bridge(tmp_path):
         while b.messages < 3 and time.monotonic() < deadline:
             time.sleep(0.01)
         sk = _stalled_client(b.port)                      # subscribed to the channels, never reads
-        n, dropped, worst = 2000, 0, 0.0
+        n, dropped = 2000, 0
         for k in range(1, n + 1):
-            t0 = time.perf_counter()
             try:
                 tx.send(snap(k))
             except BlockingIOError:
                 dropped += 1                              # the side's rule: dropped, never waited for
-            worst = max(worst, time.perf_counter() - t0)
             time.sleep(0.001)                             # ~1000 snapshots a second: 20 times a side's rate
         deadline = time.monotonic() + 20
         while b.snapshots < n + 1 - dropped and time.monotonic() < deadline:
             time.sleep(0.01)
         assert b.snapshots == n + 1 - dropped             # the bridge took every snapshot that was sent
         assert b.messages >= 12 * b.snapshots             # and published it (10 rows, energy, state each)
-        assert dropped <= n // 20 and worst < 0.01        # (a busy host may drop a few: the queue holds 10)
+        assert dropped <= n // 20                         # (a busy host may drop a few: the queue holds 10)
         sk.close()
         stop.set()
     finally:

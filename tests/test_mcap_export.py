@@ -17,7 +17,7 @@ import pytest
 
 mcap_reader = pytest.importorskip("mcap.reader", reason="the 'mcap' extra")
 try:
-    import jsonschema          # not a dependency: where it is installed, the schemas are checked too
+    import jsonschema  # not a dependency: where it is installed, the schemas are checked too
 except ImportError:
     jsonschema = None
 

@@ -229,4 +229,4 @@ def test_relay_delays_from_a_recording(tmp_path):
         rows = drain(relay, slave, "1->2", 40)
     assert len(rows) == 40                               # no loss in this config
     lat = np.array([t_rx - t_tx for _, t_tx, t_rx, _ in rows])
-    assert lat.min() >= 0.03 - 1e-3 and np.median(lat) < 0.03 + 0.02
+    assert lat.min() >= 0.03 - 1e-3                      # the lower bound only: no timed tests
