@@ -1,7 +1,10 @@
 """Formats and tools of the robotics world around pspm's own outputs.
 
 ``mcap_export``: a run directory (``pspm run``, ``pspm side``, ``pspm teleop``) as one MCAP
-file that Foxglove opens (``pspm export``).  Reads run directories only through their files;
-may import numpy and ``pspm.scenarios`` (for ``ConfigError``); the ``mcap`` library is an
-optional extra, imported lazily.
+file that Foxglove opens (``pspm export``); it reads run directories only through their files.
+``foxglove_live``: the live stream to Foxglove (``--foxglove``), a bridge process in the
+dashboard's place on the sides' link (as ``pspm.dashboard``, it is started lazily by
+``pspm.runtime.teleop`` and the command line, and imports ``pspm.runtime.dashlink``'s protocol).
+May import numpy, ``pspm.scenarios`` (``ConfigError``, ``resolve``) and ``pspm.runtime.dashlink``;
+``mcap`` and ``foxglove-sdk`` are optional extras, imported lazily.
 """
