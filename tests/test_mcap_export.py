@@ -196,3 +196,18 @@ def test_without_the_extra_one_line_naming_it(tmp_path, monkeypatch, capsys):
     assert run_cli("export", run) == 2
     err = capsys.readouterr().err.strip()
     assert err == "pspm: error: pspm export --format mcap needs the 'mcap' extra: pip install 'pspm[mcap]'"
+
+
+def test_a_methods_own_log_exported_exactly(tmp_path):
+    """``pspm compare``'s run directory of a method with its own log (tdpa.csv: per side)."""
+    out = tmp_path / "cmp"
+    assert run_cli("compare", "track", "--methods", "tdpa", "--set", "duration=1.0", "--no-plot", "--repeat", "1",
+                   "--out", out) == 0
+    run = out / "tdpa"
+    res = export_mcap(run, tmp_path / "tdpa.mcap")
+    msgs, meta, _, _ = read_mcap(tmp_path / "tdpa.mcap")
+    checked = []
+    for p in sorted(run.glob("*.csv")):
+        checked += check_table(msgs, p, TCOL.get(p.stem, "t"))
+    assert sorted(checked) == sorted(msgs) == sorted(res["channels"])
+    assert {"/master/tdpa", "/slave/tdpa"} <= set(msgs) and json.loads(meta["run"]["method"]) == "tdpa"
