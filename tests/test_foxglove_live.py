@@ -22,6 +22,7 @@ import pytest
 pytest.importorskip("foxglove", reason="the 'foxglove' extra")
 websockets = pytest.importorskip("websockets")
 
+from foxglove_rules import foxglove_reads  # noqa: E402
 from test_side_loop import cfg_of, make_side  # noqa: E402
 
 from pspm.interop.foxglove_live import Bridge, FoxgloveLive, check  # noqa: E402
@@ -99,6 +100,7 @@ def test_live_messages_equal_the_sides_logs():
     for log_time, m, c in msgs:
         assert list(m) == fields and c["encoding"] == "json" and c["schemaEncoding"] == "jsonschema"
         assert c["schemaName"] == "pspm.slave.servo"
+        foxglove_reads(json.loads(c["schema"]))
         r = rows[m["t"]]                                   # a tick the side logged, exactly
         assert [m[f] for f in fields] == [float(r[cols.index(f)]) for f in fields]
         assert log_time == round(m["t"] * 1e9)
@@ -111,6 +113,12 @@ def test_live_messages_equal_the_sides_logs():
     assert pk and all(m["session"] == f"{int(by_seq[m['seq']]['session']):016x}" and
                       m["t_send"] == float(by_seq[m["seq"]]["t_send"]) and m["dE"] == float(by_seq[m["seq"]]["dE"])
                       for _, m, _ in pk)
+    for topic in ("/slave/energy", "/slave/state", "/slave/packets_sent"):
+        schema = json.loads(got[topic][0][2]["schema"])
+        foxglove_reads(schema)
+        kinds = {"number": (int, float), "integer": (int,), "string": (str,), "boolean": (bool,)}
+        for _, m, _ in got[topic]:
+            assert all(v is None or isinstance(v, kinds[schema["properties"][k]["type"]]) for k, v in m.items())
     states = [m["state"] for _, m, _ in got["/slave/state"]]
     assert "running" in states and states[-1] == "done"
 

@@ -51,6 +51,10 @@ START_TIMEOUT = 20.0
 ENERGY_FIELDS = ("t", "E", "Ebar", "ke", "W", "spring", "energy_sent", "energy_credited", "energy_discarded")
 STATE_FIELDS = ("t", "state", "enabled", "misses", "sent", "session")
 PACKET_FIELDS = ("session", "seq", "t_send", "dE")
+#: (channel, field) -> JSON Schema type where it is not "number"
+FIELD_TYPES = {("state", "state"): "string", ("state", "enabled"): "boolean", ("state", "session"): "boolean",
+               ("state", "misses"): "integer", ("state", "sent"): "integer", ("packets_sent", "session"): "string",
+               ("packets_sent", "seq"): "integer"}
 
 
 class DependencyNotInstalled(ConfigError, ImportError):
@@ -108,7 +112,8 @@ class Bridge:
         ch = self._chans.get(topic)
         if ch is None:
             name = "pspm." + topic.strip("/").replace("/", ".")
-            props = {f: {"type": ["number", "string", "boolean", "null"]} for f in fields}
+            # one type per field (Foxglove's JSON Schema reader refuses a list of types)
+            props = {f: {"type": FIELD_TYPES.get((topic.rsplit("/", 1)[-1], f), "number")} for f in fields}
             schema = self._fg.Schema(name=name, encoding="jsonschema",
                                      data=json.dumps({"title": name, "type": "object", "properties": props}).encode())
             ch = self._chans[topic] = self._fg.Channel(topic, schema=schema, message_encoding="json")

@@ -41,7 +41,9 @@ ROS 2 messages (``mcap-ros2-support``) nor Foxglove's protobuf schemas:
   a message package or a custom layout;
 - Python's ``json`` writes a float as its shortest round-trip repr, so a value read back is
   exactly the float the CSV says (the test checks every sample).  The one cost: JSON has no NaN
-  or infinity, so a non-finite value (``t_arrival`` of a lost packet) is written ``null``.
+  or infinity, so a non-finite value (``t_arrival`` of a lost packet) is written ``null``; its
+  field's schema still says ``"number"``, since Foxglove's JSON Schema reader takes one type per
+  field (``["number", "null"]`` is refused there).
   Chunks are zstd-compressed, which takes most of JSON's size back.
 
 Needs the ``mcap`` extra (``pip install 'pspm[mcap]'``): the ``mcap`` library, imported lazily.
@@ -145,9 +147,12 @@ def channels_of(stem, cols, rows, side=None):
 
 
 def _schema(name, cols):
+    # one type per field: Foxglove's JSON Schema reader takes "boolean", "string", "number",
+    # "integer", "object" or "array" and refuses a list of types (so no ["number", "null"],
+    # though a non-finite float is null in the message)
     props = {c: ({"type": "string"} if c in STR_COLS else
                  {"type": "integer"} if c in INT_COLS else
-                 {"type": ["number", "null"]}) for c in cols}
+                 {"type": "number", "description": "null where the CSV has nan or inf"}) for c in cols}
     return {"title": name, "type": "object", "properties": props, "required": list(cols)}
 
 
