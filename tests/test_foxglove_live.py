@@ -198,3 +198,9 @@ def test_options_checked():
         check(A())
     with pytest.raises(ConfigError, match="^--foxglove-port: must be in 0..65535"):
         FoxgloveLive(roles=("master",), port=70000)
+
+
+def test_a_busy_port_is_one_line(tmp_path):
+    with FoxgloveLive(roles=("master",), port=0) as a:
+        with pytest.raises(OSError, match=r"^--foxglove: the bridge did not start: .*"):
+            FoxgloveLive(roles=("master",), port=a.port)

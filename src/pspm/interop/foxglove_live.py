@@ -183,17 +183,21 @@ class FoxgloveLive:
         if not 0 <= port <= 65535:
             raise ConfigError(f"--foxglove-port: must be in 0..65535 (0: any free port), got {port}")
         self.dir = tempfile.mkdtemp(prefix="pspm-foxglove-")          # mode 0700
-        self.proc = None
+        self.proc = self._log = None
         try:
             env = {k: v for k, v in os.environ.items() if k != "PSPM_KEY"}    # it holds no key
+            # its stderr to a file, never a pipe: a pipe nobody reads would stall it once full
+            log = os.path.join(self.dir, "bridge.log")
+            self._log = open(log, "w")  # noqa: SIM115 -- closed in close()
             self.proc = subprocess.Popen([python, "-m", "pspm.interop.foxglove_live", "--dir", self.dir,
                                           "--roles", ",".join(roles), "--port", str(port)],
-                                         env=env, stderr=subprocess.PIPE, text=True, process_group=0)
+                                         env=env, stdout=subprocess.DEVNULL, stderr=self._log, process_group=0)
             ready = os.path.join(self.dir, READY)
             end = time.monotonic() + START_TIMEOUT
             while not os.path.exists(ready):
                 if self.proc.poll() is not None:
-                    err = (self.proc.stderr.read() or "").strip().splitlines()
+                    with open(log) as fh:
+                        err = fh.read().strip().splitlines()
                     raise OSError(f"--foxglove: the bridge did not start: {err[-1] if err else self.proc.returncode}")
                 if time.monotonic() > end:
                     raise OSError(f"--foxglove: the bridge did not start within {START_TIMEOUT:g} s")
@@ -224,8 +228,8 @@ class FoxgloveLive:
                     self.proc.kill()
                     self.proc.wait()
         finally:
-            if self.proc is not None and self.proc.stderr is not None:
-                self.proc.stderr.close()
+            if self._log is not None:
+                self._log.close()
             shutil.rmtree(self.dir, ignore_errors=True)
 
 
