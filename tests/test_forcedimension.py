@@ -126,8 +126,8 @@ def test_read_in_si_units_limits_and_watchdog_armed_close_cleans_up(drive):
         out.update(x=x.tolist(), v=v.tolist(), f=f.tolist(), name=dev.name, during=flags(),
                    sdk_max=STUB.stub_max_force(), fw=STUB.stub_watchdog(), firmware_watchdog=dev.firmware_watchdog,
                    simulated=dev.simulated)
-        dev.command([1.0, -2.0, 0.5])
-        wait_for(lambda: force() == [1.0, -2.0, 0.5])
+        # renewed at each poll, as a servo loop does (the 2 ms watchdog cuts a command left alone)
+        wait_for(lambda: dev.command([1.0, -2.0, 0.5]) or force() == [1.0, -2.0, 0.5])
         out["applied"] = dev.applied.tolist()
         dev.close()
         dev.close()                                  # idempotent
@@ -138,8 +138,7 @@ def test_read_in_si_units_limits_and_watchdog_armed_close_cleans_up(drive):
             x1, v1, _ = d1.read()
             out.update(x1=x1.tolist(), v1=v1.tolist(), fw1=STUB.stub_watchdog(),
                        firmware_watchdog1=d1.firmware_watchdog)
-            d1.command([1.5])
-            wait_for(lambda: force()[0] == 1.5)
+            wait_for(lambda: d1.command([1.5]) or force()[0] == 1.5)
             out["f1"] = force()
         out["after1"] = flags()
     """)
@@ -238,19 +237,19 @@ def test_watchdog_cuts_a_stale_force_and_books_where(drive):
         dev.start()
         dev.command([1.0])
         out["none_yet"] = dev.take_cut() is None
-        STUB.stub_set_state(vec3(0.02, 0.0, 0.0), vec3(0.0, 0.0, 0.0))
-        time.sleep(0.05)                                # the loop "stalls": no command
+        wait_for(lambda: dev.cuts == 1)                  # the loop "stalls": no command
+        STUB.stub_set_state(vec3(0.02, 0.0, 0.0), vec3(0.0, 0.0, 0.0))    # moved on after the cut
+        time.sleep(0.02)
         out["force"] = force()
-        out["cut"] = dev.take_cut().tolist()
+        out["cut"] = dev.take_cut().tolist()             # where it was at the cut, not where it is
         out["again"] = dev.take_cut() is None            # reported once
         out["cuts"] = dev.cuts
-        dev.command([0.5])                               # a new command renders again
-        wait_for(lambda: force()[0] == 0.5)
+        wait_for(lambda: dev.command([0.5]) or force()[0] == 0.5)      # renewed commands render again
         out["cuts_after"] = dev.cuts
         dev.close()
     """)
     assert out["none_yet"] and out["force"] == [0.0, 0.0, 0.0]
-    assert out["cut"] == [0.02] and out["again"] and out["cuts"] == 1 and out["cuts_after"] == 1
+    assert out["cut"] == [0.01] and out["again"] and out["cuts"] == 1 and out["cuts_after"] >= 1
 
 
 def test_runtime_registry_and_pspm_devices(stub_lib, drive):
