@@ -11,6 +11,7 @@ import asyncio
 import base64
 import json
 import os
+import re
 import socket
 import struct
 import threading
@@ -56,6 +57,16 @@ async def _collect(port, until, out, ready):
                 continue
             if isinstance(m, str):
                 d = json.loads(m)
+                out.setdefault("_text", []).append(d)
+                unknown = re.fullmatch(r"Unknown channel ID: (\d+)", d.get("message", ""))
+                if d["op"] == "status" and unknown:
+                    # the server can advertise a channel a moment before it takes subscriptions
+                    # to it (seen with foxglove-sdk 0.30 on a loaded host): subscribe again
+                    await asyncio.sleep(0.05)
+                    cid = int(unknown.group(1))
+                    nsub += 1
+                    subs[nsub] = chans[cid]
+                    await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": nsub, "channelId": cid}]}))
                 if d["op"] == "advertise":
                     new = []
                     for c in d["channels"]:
