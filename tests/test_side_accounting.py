@@ -329,8 +329,16 @@ def test_a_watchdog_cut_is_booked_as_the_force_up_to_the_cut_and_none_after(enc)
     dev = Hooks()
     dev.take_cut = lambda: xc.copy()
     s.dev = dev
+    from pspm.core import side as ctl
+
+    def book(app):
+        """The side's booking of one tick (``Side._book_tick``): (held dissipation, budget) [J]."""
+        s.st = ctl.new_state(s.p, ybar, 2)
+        s._book_tick(app, tau.copy(), x_prev, x, 1e-3)
+        return s.st.sc[ctl.S_HELD], s.st.sc[ctl.S_BUDGET]
+
     app = tau.copy()
-    h, b = s._book_held(app, x_prev, x, ybar)
+    h, b = book(app)
     # the force over x_prev -> xc, none over xc -> x; the spring's change over the whole path
     want = -tau[0] * (xc[0] - x_prev[0]) - (spring(x, ybar, K) - spring(x_prev, ybar, K))[0]
     assert h == pytest.approx(want, rel=1e-12)
@@ -339,7 +347,7 @@ def test_a_watchdog_cut_is_booked_as_the_force_up_to_the_cut_and_none_after(enc)
     # no cut: the force held over the whole tick
     dev.take_cut = lambda: None
     app = tau.copy()
-    h, b = s._book_held(app, x_prev, x, ybar)
+    h, b = book(app)
     want = -tau[0] * (x[0] - x_prev[0]) - (spring(x, ybar, K) - spring(x_prev, ybar, K))[0]
     assert h == pytest.approx(want, rel=1e-12) and b == 0.0
     assert np.all(app == tau) and s.cut_ticks == 1

@@ -170,22 +170,23 @@ def _ve_event(md, P, S, tk, got, q, x, log):
 
 @overload(ve_ybar, inline="always")
 def _ve_ybar(md, P, S, out):
-    if _mod(P) is m_pspm:
+    f = getattr(_mod(P), "ve_ybar", None)
+    if f is None:
         def impl(md, P, S, out):
-            for i in range(out.shape[0]):
-                out[i] = S.ybar[1, i]
+            return None
         return impl
     def impl(md, P, S, out):
-        return None
+        return f(md, P, S, out)
     return impl
 
 
 @overload(ve_dissipate, inline="always")
 def _ve_dissipate(md, P, S, d):
-    if _mod(P) is m_pspm:
+    f = getattr(_mod(P), "ve_dissipate", None)
+    if f is None:
         def impl(md, P, S, d):
-            S.d_true[1] += d
+            return None
         return impl
     def impl(md, P, S, d):
-        return None
+        return f(md, P, S, d)
     return impl

@@ -6,16 +6,9 @@ period, which shortens the intervals of (5) and so, by (6), raises the harvestin
 """
 import math
 
-from numba import njit
+from pspm.core.side import iir_step  # noqa: F401  (the one copy, in the side controller)
 
 
 def iir_alpha(cutoff, period):
     """Filter gain alpha for cutoff [Hz] and update period [s] (0 < alpha <= 1)."""
     return 1.0 - math.exp(-2.0 * math.pi * cutoff * period)
-
-
-@njit(cache=True)
-def iir_step(z, y, alpha):
-    """One filter update in place: z <- z + alpha (y - z); shapes (n,)."""
-    for i in range(z.shape[0]):
-        z[i] += alpha * (y[i] - z[i])

@@ -18,7 +18,9 @@ audit's charge with ``ve.audit = "charge"``), send one packet, and advance the w
 
 Outputs (the per-side run directory): servo.csv a row per VE update (t on the host clock, the
 proxy's x2, v2, f2, tau2, y2, ybar2, E2, ke2), events.csv, the packet logs, and ve.csv (the
-contract's columns with the world's energy audit).  May import: pspm.core, pspm.runtime,
+contract's columns with the world's energy audit).  The side rule is the controller's
+(``pspm.core.side``, as in the simulator's driver): this loop only feeds it the proxy's position,
+the packets, the coupling's held dissipation and the audit's charge.  May import: pspm.core, pspm.runtime,
 pspm.sim; ``mujoco`` lazily.
 """
 import gc
@@ -26,8 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pspm.core.pspm import event as pspm_event
-from pspm.core.sampled import SAMPLING_HELD, harvest
+from pspm.core import side as ctl
 from pspm.runtime.side import RECV_BUDGET, SPIN, Side
 from pspm.sim.mujoco_ve import import_mujoco, load_scene, proxy_state, world_energy, world_step
 from pspm.sim.output import VE_AXES, VE_WORLD, axis_names, write_csv
@@ -94,11 +95,9 @@ class MujocoVESide(Side):
         if self.realtime is not None:
             self.realtime.enter()
         proxy_state(sc, x, v)
-        ybar, y, ylatest = x.copy(), x.copy(), x.copy()
-        H = Dd = 0.0
-        pend_in = pend_out = 0.0
-        started = False
-        k_ev = 0
+        n_up = len(T_draw)
+        self.st = st = ctl.new_state(self.p, x.copy(), min(n_up, 1 << 16) + 1)
+        ybar, y, ylatest = st.vec[ctl.V_YBAR], st.vec[ctl.V_Y], np.zeros(n)
         t0 = self.clock()
         t_rel, k, last_wall, next_progress = 0.0, 0, None, t0
         while t_rel <= duration + 1e-12 and not (self.stop and k > 0) and k < len(T_draw):
@@ -123,30 +122,14 @@ class MujocoVESide(Side):
             # datagrams), at most BURST datagrams
             self._drain(now, budget=RECV_BUDGET * T_draw[k])
             got, credit = self._take_due(t, ylatest)
-            pend_in += credit
-            started = started or got
-            if started:
-                Dmin, charge = harvest(SAMPLING_HELD, max(H, 0.0), H, self.debt)
-                r = self.events.row()
-                E_prev = self.E if self.enabled else 0.0
-                dEy = self._credit(t, pend_in) if self.enabled else 0.0
-                ybp = ybar.copy()
-                self.E, dEx, dEd, dP, Dmin, paid = pspm_event(self.enabled, ylatest.copy(), x, ybp, K, E_prev, dEy,
-                                                         Dmin, charge, self.Ebar, self.echo, ybar)
-                self.debt = charge - paid if self.enabled else 0.0
-                self.debt_max = max(self.debt_max, self.debt)
-                self.held_sum += H
-                k_ev += 1
-                pend_in = 0.0
-                pend_out += dEx
-                y[:] = ylatest
-                r[:3] = (self.side, k_ev, t)
-                r[3:10] = (E_prev, dEy, Dmin, dP, self.E, dEx, dEd)
-                r[10:10 + 4 * n] = np.concatenate([x, y, ybp, ybar])
-                r[10 + 4 * n:] = (H, H, Dd, H, charge, self.debt)
-                H = Dd = 0.0
-            self._send(t, x, pend_out)
-            pend_out = 0.0
+            ctl.receive(st, credit)
+            if got:
+                ctl.accept(self.p, st, ylatest)
+            if ctl.event_due(self.p, st, k, got):
+                self._event(t, x.copy())
+                st = self.st
+                ybar, y = st.vec[ctl.V_YBAR], st.vec[ctl.V_Y]
+            self._send(t, x, ctl.take_dEx(st))
             x_k, v_k, E_k = x.copy(), v.copy(), self.E
             tau = -(K * (x - ybar) + B * v)
             Ew0 = world_energy(d)
@@ -156,10 +139,9 @@ class MujocoVESide(Side):
             W, Dh, D, f = world_step(mujoco, sc, ybar.copy(), K, B, T, x, v)
             Ew1 = world_energy(d)
             G = Ew1 - Ew0 - W
-            H += Dh
-            Dd += D
+            ctl.book_exact(st, Dh, D)
             charged = G if (audit and G > 0.0 and self.enabled) else 0.0
-            self.debt += charged
+            ctl.book_charge(st, charged)
             r = self.servo.row()
             r[0] = t
             r[1:1 + 6 * n] = np.concatenate([x_k, v_k, f, tau, y, ybar])
@@ -173,6 +155,9 @@ class MujocoVESide(Side):
             t_rel += T
             k += 1
         return self.metrics(self.clock() - t0)
+
+    def _dissipation(self):
+        return 0.0          # the world's damper dissipation is booked with each step (``book_exact``)
 
     def metrics(self, wall):
         m = super().metrics(wall)

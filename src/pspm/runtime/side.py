@@ -34,19 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pspm.core.pspm import DMIN_SAMPLES, dmin_range, interval_reset, interval_track
-from pspm.core.pspm import event as pspm_event
-from pspm.core.sampled import (
-    SAMPLING_HELD,
-    SAMPLINGS,
-    charge_due,
-    force_change_bound,
-    harvest,
-    held_dissipation,
-    saturation_work,
-)
+from pspm.core import side as ctl
+from pspm.core.sampled import force_change_bound
 from pspm.network.channel import ACCEPT
-from pspm.network.iir import iir_alpha, iir_step
 from pspm.runtime import wire
 from pspm.runtime.devices import DEVICES, SIDE_NAMES
 from pspm.runtime.ledger import INSECURE_EVENT_CAP, INSECURE_POWER_CAP, EnergyLedger
@@ -55,8 +45,8 @@ from pspm.runtime.realtime import DEFAULT_PRIORITY, RealtimeScope
 from pspm.runtime.receiver import Receiver
 from pspm.runtime.ring import Ring
 from pspm.runtime.session import Transport
-from pspm.sim.output import EVENT_AXES, EVENT_EXTRA, EVENT_SCALARS, SERVO_AXES, axis_names, write_csv, write_json
-from pspm.sim.run import axes
+from pspm.sim.model import axes, side_params
+from pspm.sim.output import SERVO_AXES, axis_names, side_events_table, write_csv, write_json
 
 SPIN = 0.3e-3          # spin (busy-wait) for the last 0.3 ms before a deadline [s]
 #: most datagrams read per tick: a flood (of garbage or not) cannot hold the servo loop in
@@ -96,6 +86,25 @@ class _Table:
 
     def data(self):
         return self.a[:self.n]
+
+
+class _Events:
+    """The side's event rows as events.csv has them (``sim.output.side_events_table`` of the
+    controller's log): ``n``, ``cols``, ``data()``."""
+
+    def __init__(self, side):
+        self._side = side
+
+    @property
+    def n(self):
+        return int(self._side.st.fl[ctl.F_NEV])
+
+    @property
+    def cols(self):
+        return side_events_table(self._side.side, ctl.event_log(self._side.st), self._side.n)[0]
+
+    def data(self):
+        return side_events_table(self._side.side, ctl.event_log(self._side.st), self._side.n)[1]
 
 
 def parse_hostport(text, what):
@@ -145,20 +154,15 @@ class Side:
         self.name = SIDE_NAMES[side]
         sc = cfg[self.name]
         n = self.n = cfg["dof"]
-        self.K, self.B = axes(sc["K"], n), axes(sc["B"], n)
-        self.Ebar = float(sc["Ebar"])
+        # the side controller (core.side): its parameters from the config, as every driver's
+        self.p = side_params(cfg, side - 1)
+        self.K, self.B, self.Ebar = self.p.K, self.p.B, self.p.Ebar
         self.mass = axes(sc.get("mass", 0.0), n)
-        p = cfg["pspm"]
-        self.enabled, self.iir, self.echo = p["enabled"], p["iir"], p["echo"]
-        self.dmin_mode = DMIN_SAMPLES if p["dmin"] == "samples" else 0
-        self.sampling = SAMPLINGS[p["sampling"]]
-        self.enc = axes(sc["encoder"], n)            # reading-error bound of the booked work [m]
-        self.has_enc = bool(np.any(self.enc > 0))
+        self.enc, self.has_enc = self.p.enc, self.p.has_enc     # reading-error bound of the booked work [m]
         self.flim = float(sc["force_limit"])
-        self.E = float(sc["E0"]) if self.enabled else 0.0
         self.Ts = 1.0 / cfg["servo_rate"]
-        self.period_ticks = int(round(cfg["network"]["period"] / self.Ts))
-        self.alpha = iir_alpha(p["iir_cutoff"], cfg["network"]["period"])
+        self.period_ticks = self.p.period_ticks
+        self.st = ctl.new_state(self.p, np.zeros(n), 1)          # sized for the run by ``run``
         other = cfg[SIDE_NAMES[3 - side]]
         # no packet may carry more than the sender's whole reservoir ceiling plus what it can
         # harvest in one period: anything above is forged or broken, never credited
@@ -206,11 +210,7 @@ class Side:
             cols += axis_names(f"xh{side}", n) + [f"grasp{side}"]
         cols.append(f"enabled{side}")     # pspm.enabled at this tick (the dashboard switches it live)
         self.servo = _Table(cols, cap=int(cfg["duration"] / self.Ts) + 16)
-        ecols = ["side", "k", "t", *EVENT_SCALARS]
-        for c in EVENT_AXES:
-            ecols += axis_names(c, n)
-        ecols += list(EVENT_EXTRA)
-        self.events = _Table(ecols)
+        self.events = _Events(self)
         self.send_errors = 0
         self.sent = 0             # data datagrams sent
         self.unsent = 0           # packets not sent: no session yet (lost, like a dropped packet)
@@ -224,11 +224,56 @@ class Side:
         self.misses = 0
         self.skipped = 0
         self.pending = []         # decoded packets not yet due (sent after the current tick time)
-        self.debt = 0.0           # charge not yet paid by the reservoir [J]
-        self.debt_max = 0.0
-        self.held_sum = 0.0       # what the held control dissipated, summed [J]
         self.accept_t = None      # (first, last) tick time of an accepted packet [s]
         self.cut_ticks = 0        # ticks booked with a watchdog cut
+
+    # -- the side controller's state, read by the dashboard, the progress file and the metrics
+    @property
+    def enabled(self):
+        """PSPM on (True) or off (plain coupling; the reservoir keeps what it had)."""
+        return self.p.enabled
+
+    @enabled.setter
+    def enabled(self, on):
+        self.p = ctl.with_enabled(self.p, on)
+
+    @property
+    def E(self):
+        """The reservoir E [J]."""
+        return float(self.st.sc[ctl.S_E])
+
+    @property
+    def debt(self):
+        """The charge not yet paid by the reservoir [J]."""
+        return float(self.st.sc[ctl.S_DEBT])
+
+    @property
+    def debt_max(self):
+        return float(self.st.sc[ctl.S_DEBT_MAX])
+
+    @property
+    def held_sum(self):
+        """What the held control dissipated, summed [J]."""
+        return float(self.st.sc[ctl.S_HELD_SUM])
+
+    def _grow_events(self):
+        """Room for more event rows (the controller logs into preallocated arrays)."""
+        st = self.st
+        m = len(st.evf)
+        self.st = st._replace(evf=np.concatenate([st.evf, np.zeros_like(st.evf)]),
+                              evx=np.concatenate([st.evx, np.zeros_like(st.evx)]))
+        assert len(self.st.evf) == 2 * m
+
+    def _event(self, t, x):
+        """The controller's event at t [s] on the reading x: the energy pending in credited through
+        the ledger first (its caps), the true dissipation (a simulated device's) for the log."""
+        st = self.st
+        if self.p.enabled:
+            st.sc[ctl.S_PEND_IN] = self._credit(t, float(st.sc[ctl.S_PEND_IN]))
+        ctl.book_dissipation(st, self._dissipation())
+        ctl.run_event(self.p, st, t, x, True)
+        if st.fl[ctl.F_NEV] == len(st.evf):
+            self._grow_events()
 
     def __enter__(self):
         return self
@@ -295,40 +340,44 @@ class Side:
         call inside the loop would stall it for a second or more."""
         n = self.n
         a, b = np.zeros(n), np.ones(n)
-        pspm_event(True, b, a, a, self.K, 0.0, 0.0, 0.0, 0.0, 1.0, True, np.zeros(n))
-        held_dissipation(a, a, b, a, self.K)
-        saturation_work(a, b, a, b)
+        st = ctl.new_state(self.p, a, 2)
+        ctl.begin(st, a, 0.0)
+        ctl.book_tick(self.p, st, a, b, a, b, 1.0)
+        ctl.book_tick_cut(self.p, st, a, b, a, a, b, 1.0)
+        ctl.book_budget(st, 0.0)
+        ctl.book_dissipation(st, 0.0)
+        ctl.book_exact(st, 0.0, 0.0)
+        ctl.book_charge(st, 0.0)
+        ctl.receive(st, 0.0)
+        ctl.accept(self.p, st, b)
+        ctl.event_due(self.p, st, 0, True)
+        ctl.run_event(self.p, st, 1.0, a, True)
+        ctl.take_dEx(st)
+        ctl.control(self.p, st, a, b, a.copy())
         force_change_bound(a, b, b)
-        harvest(SAMPLING_HELD, 1.0, 0.5, 0.0)
-        charge_due(SAMPLING_HELD, 0.0, 0.0)
-        dmin_range(self.B, b, a, 1.0, self.enc)
-        interval_track(a, b, self.B, 1.0, b.copy(), a.copy(), self.enc)
-        interval_reset(a, a.copy(), a.copy())
-        iir_step(a.copy(), b, 0.5)
         warm = getattr(self.dev, "warm_up", None)
         if warm is not None:
             warm()
         wire.DataCipher(bytes(32)).open(wire.DataCipher(bytes(32)).seal(0, 0, 0.0, tuple(a), 0.0), n,
                                          dE_cap=1.0, x_limit=1.0)
 
-    def _book_held(self, tau_app, x_prev, x, ybar):
-        """What the force held since the last reading dissipated [J] (``held_dissipation``), and
-        the reading-error bound [J] a watchdog cut adds.  A device that cut the force (its
-        ``take_cut``: the position read at the cut) applied ``tau_app`` from ``x_prev`` to the
-        cut and no force after, so the tick is booked as two parts of the same accounting:
-        ``tau_app`` over x_prev -> x_cut, zero force over x_cut -> x (no work, only the coupling
-        spring's change); ``tau_app`` is then zero (the force in effect when the next command
-        changes it)."""
+    def _book_tick(self, tau_app, tau2, x_prev, x, dt):
+        """Book the tick just ended with the controller (``core.side.book_tick``).  A device that
+        cut the force (its ``take_cut``: the position read at the cut) applied ``tau_app`` from
+        ``x_prev`` to the cut and no force after: ``book_tick_cut`` books the two parts, plus the
+        reading-error bound of the cut; ``tau_app`` is then zero (the force in effect when the next
+        command changes it)."""
         take = getattr(self.dev, "take_cut", None)
         xc = take() if take is not None else None
         if xc is None:
-            return held_dissipation(tau_app, x_prev, x, ybar, self.K), 0.0
-        zero = np.zeros(self.n)
-        h = held_dissipation(tau_app, x_prev, xc, ybar, self.K) + held_dissipation(zero, xc, x, ybar, self.K)
-        b = force_change_bound(zero, tau_app, self.enc) if self.has_enc else 0.0
+            ctl.book_tick(self.p, self.st, x_prev, x, tau_app, tau2, dt)
+            return
+        xc = np.asarray(xc, float)
+        ctl.book_tick_cut(self.p, self.st, x_prev, xc, x, tau_app, tau2, dt)
+        if self.has_enc:
+            ctl.book_budget(self.st, force_change_bound(np.zeros(self.n), tau_app, self.enc))
         tau_app[:] = 0.0
         self.cut_ticks += 1
-        return h, b
 
     def _kinetic_energy(self, v):
         ke = getattr(self.dev, "kinetic_energy", None)
@@ -416,7 +465,7 @@ class Side:
     # -- the loop --------------------------------------------------------------------------
     def run(self, *, duration=None, progress=None):
         """Run the servo loop for ``duration`` [s] (default: the scenario's) or until ``stop``."""
-        n, K, B, Ts = self.n, self.K, self.B, self.Ts
+        n, Ts = self.n, self.Ts
         duration = self.cfg["duration"] if duration is None else duration
         dev = self.dev
         self._warm_up()
@@ -430,19 +479,20 @@ class Side:
         if self.realtime is not None:
             self.realtime.enter()
         dev.start()
-        x, v, f = self._read()
-        ybar, y, ylatest, z = x.copy(), x.copy(), x.copy(), x.copy()
-        x0 = x.copy()
-        xmax, xmin, x_prev = x.copy(), x.copy(), x.copy()
+        n_ticks = int(round(duration / Ts)) + 1
+        # the controller's state, its event log sized for an event per tick of the run at most
+        # (grown if a longer run needs more)
+        self.st = ctl.new_state(self.p, np.zeros(n), min(n_ticks, 1 << 16) + 1)
+        st = self.st
+        x_prev = np.zeros(n)
         tau_app = np.zeros(n)                  # the force applied over the last tick [N]
         tau2 = np.zeros(n)                     # the force (2) asked for over the last tick [N]
-        acc_s, held, budget, t_prev, pend_in, pend_out, k_ev = 0.0, 0.0, 0.0, None, 0.0, 0.0, 0
-        started = False
-        ynew = np.zeros(n)
+        tau = np.zeros(n)
+        ylatest = np.zeros(n)
         t0 = self.clock()
-        n_ticks = int(round(duration / Ts)) + 1
         it, last_wall, next_progress = 0, None, t0
         t_last = t0
+        first = True
         truth = getattr(dev, "truth", None)
         while it < n_ticks and not (self.stop and it > 0):    # tick 0 always: x(0) is in the logs
             t = t0 + it * Ts
@@ -464,84 +514,40 @@ class Side:
                     self.skipped += skip
                     it += skip
                     t = t0 + it * Ts
-            if t_prev is None:
-                t_prev = t
             x, v, f = self._read()               # what the controller reads
-            if it > 0:
-                # the samples bound over the tick's real length (a real device may skip), and what
-                # the force held since the last reading really dissipated: a stall is one long tick
-                acc_s += interval_track(x, x_prev, B, t - t_last, xmax, xmin, self.enc)
-                if self.sampling != SAMPLING_HELD and self.enabled:
-                    # the paper's letter: what the saturation put in beyond (2) is a charge (the
-                    # held accounting books the applied force, saturated or not, itself)
-                    self.debt += saturation_work(tau_app, tau2, x_prev, x)
-                h, b = self._book_held(tau_app, x_prev, x, ybar)
-                held += h
-                budget += b
+            if first:
+                ctl.begin(st, x, t)              # Algorithm 1, line 1: ybar(0) = x(0) as read
+                first = False
+            else:
+                # the tick's real length (a real device may skip), and what the force held since the
+                # last reading really dissipated: a stall is one long tick
+                self._book_tick(tau_app, tau2, x_prev, x, t - t_last)
             t_last = t
             x_prev[:] = x
             # -- receive: packets due by this tick's time (causality on the shared host clock)
             self._drain(now)
             got, credit = self._take_due(t, ylatest)
-            pend_in += credit
+            ctl.receive(st, credit)
             if got:
-                if self.iir and not started:
-                    z[:] = x0
-                started = True
-            event = False
-            if self.iir:
-                if started and it % self.period_ticks == 0:
-                    iir_step(z, ylatest, self.alpha)
-                    ynew[:] = z
-                    event = True
-            elif got:
-                ynew[:] = ylatest
-                event = True
-            Hnet = held - budget
-            if not event and self.enabled and charge_due(self.sampling, Hnet, self.debt):
-                ynew[:] = y          # a charge is due: an event now (same y) pays it
-                event = True
-            if event:
-                Dr = dmin_range(B, xmax, xmin, t - t_prev, self.enc) if t > t_prev else 0.0   # eq. (5)
-                Dmin, charge = harvest(self.sampling, acc_s if self.dmin_mode == DMIN_SAMPLES else Dr, Hnet,
-                                       self.debt)
-                r = self.events.row()
-                E_prev = self.E          # frozen while PSPM is off (0 if it never was on)
-                dEy = self._credit(t, pend_in) if self.enabled else 0.0
-                ybp = ybar.copy()
-                self.E, dEx, dEd, dP, Dmin, paid = pspm_event(self.enabled, ynew, x, ybp, K, E_prev, dEy, Dmin,
-                                                         charge, self.Ebar, self.echo, ybar)
-                if not self.enabled:
-                    self.E = E_prev      # plain coupling: the reservoir neither fills nor drains
-                self.debt = charge - paid if self.enabled else 0.0   # what the event cannot pay stays a debt
-                self.debt_max = max(self.debt_max, self.debt)
-                self.held_sum += held
-                k_ev += 1
-                pend_in = 0.0
-                pend_out += dEx
-                y[:] = ynew
-                r[:3] = (self.side, k_ev, t)
-                r[3:10] = (E_prev, dEy, Dmin, dP, self.E, dEx, dEd)
-                r[10:10 + 4 * n] = np.concatenate([x, ynew, ybp, ybar])
-                r[10 + 4 * n:] = (Dr, acc_s, self._dissipation(), Hnet, charge, self.debt)
-                interval_reset(x, xmax, xmin)
-                acc_s, held, budget, t_prev = 0.0, 0.0, 0.0, t
+                ctl.accept(self.p, st, ylatest)
+            if ctl.event_due(self.p, st, it, got):
+                self._event(t, x)
+                st = self.st
             if it % self.period_ticks == 0:
-                self._send(t, x, pend_out)
-                pend_out = 0.0
-            tau = -B * v - K * (x - ybar)                       # control (2), from the readings
+                self._send(t, x, ctl.take_dEx(st))
+            ctl.control(self.p, st, x, v, tau)                  # control (2), from the readings
             cmd = np.clip(tau, -self.flim, self.flim)           # saturated here: the force applied is known
             dev.command(cmd)
             app = getattr(dev, "applied", None)
             app = cmd if app is None else np.asarray(app, float)
             if it > 0 and self.has_enc:   # worst error of the booked work from this change of force
-                budget += force_change_bound(app, tau_app, self.enc)
+                ctl.book_budget(st, force_change_bound(app, tau_app, self.enc))
             tau_app[:] = app
             tau2[:] = tau
             r = self.servo.row()
             r[0] = t
             xt, vt = truth() if truth is not None else (x, v)
-            r[1:1 + 6 * n] = np.concatenate([xt, vt, f, tau, y, ybar])
+            r[1:1 + 6 * n] = np.concatenate([xt, vt, f, tau, st.vec[ctl.V_Y], st.vec[ctl.V_YBAR]])
             r[1 + 6 * n] = self.E
             r[2 + 6 * n] = self._kinetic_energy(vt)
             c = 3 + 6 * n
@@ -569,7 +575,7 @@ class Side:
 
     def metrics(self, wall):
         per, d = self.periods, self.delays
-        ev = self.events.data()
+        ev = ctl.event_log(self.st)
         m = {"side": self.side, "wall_seconds": wall, "ticks": int(self.servo.n), "events": int(self.events.n),
              "servo_period_p50": per.percentile(50) or 0.0, "servo_period_p99": per.percentile(99) or 0.0,
              "servo_period_max": per.max or 0.0, "deadline_misses": int(self.misses),
@@ -584,9 +590,8 @@ class Side:
              "transport": self.transport.stats(), "ledger": self.ledger.stats(), "insecure": self.insecure,
              "one_way_delay_mean": d.mean, "one_way_delay_p50": d.percentile(50),
              "one_way_delay_p99": d.percentile(99), "one_way_delay_max": d.max,
-             "energy_sent": float(ev[:, self.events.cols.index("dEx")].sum()),
-             "energy_received": float(ev[:, self.events.cols.index("dEy")].sum()),
-             "energy_discarded": float(ev[:, self.events.cols.index("dEd")].sum()),
+             "energy_sent": float(ev["dEx"].sum()), "energy_received": float(ev["dEy"].sum()),
+             "energy_discarded": float(ev["dEd"].sum()), "events_unlogged": int(self.st.fl[ctl.F_NOLOG]),
              "held_dissipation": float(self.held_sum), "debt_max": float(self.debt_max),
              "debt_final": float(self.debt), "watchdog": getattr(self.dev, "watchdog", None),
              "watchdog_cuts": int(self.cut_ticks),
@@ -605,7 +610,7 @@ class Side:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
         write_csv(out / "servo.csv", self.servo.cols, self.servo.data())
-        write_csv(out / "events.csv", self.events.cols, self.events.data())
+        write_csv(out / "events.csv", self.events.cols, self.events.data())      # sim.output's schema
         self.packets.write(out)
         write_json(out / "summary.json", {"scenario": self.cfg["name"], "side": self.side, "config": self.cfg,
                                           "aborted": aborted is not None, "reason": aborted, "metrics": metrics})

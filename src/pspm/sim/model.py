@@ -9,10 +9,14 @@ from collections import namedtuple
 
 import numpy as np
 
+from pspm.core.pspm import DMIN_RANGE, DMIN_SAMPLES
+from pspm.core.sampled import SAMPLING_HELD, SAMPLINGS
+from pspm.core.side import DMIN_EXACT, SideParams
 from pspm.dynamics.interaction import PHASE_KINDS
 from pspm.dynamics.robots import MODELS
 from pspm.dynamics.sensor import velocity_alpha
 from pspm.network.channel import load_delay_spec, make_schedule, read_trace
+from pspm.network.iir import iir_alpha
 
 SIDES = ("master", "slave")
 
@@ -40,6 +44,31 @@ Channel = namedtuple("Channel", ["n_sent", "arr_tick", "arr_seq", "n_arr"])
 
 def axes(v, n):
     return np.broadcast_to(np.asarray(v, float), (n,)).copy()
+
+
+def side_params(cfg, s, *, enabled=None):
+    """The side controller's parameters (``core.side.SideParams``) of side ``s`` (0: master or
+    device, 1: slave or VE) of a resolved config: the one place that turns a config into them,
+    for every driver (the simulator's coupling, the haptic device, the real-time side, the MuJoCo
+    VE).  ``enabled``: PSPM on or off instead of ``pspm.enabled`` (the runtime's live switch).
+
+    In haptic mode side 1 is the VE: an event at every update once a packet came (``every``), its
+    dissipation known exactly (``DMIN_EXACT``, held sampling), no IIR (the config refuses it).
+    """
+    n = cfg["dof"]
+    sc = cfg[SIDES[s]]
+    p = cfg["pspm"]
+    Ts = 1.0 / cfg["servo_rate"]
+    ve = cfg["mode"] == "haptic" and s == 1
+    enc = np.zeros(n) if ve else axes(sc["encoder"], n)
+    return SideParams(
+        K=axes(sc["K"], n), B=axes(sc["B"], n), enc=enc, has_enc=bool(np.any(enc > 0.0)), E0=float(sc["E0"]),
+        Ebar=float(sc["Ebar"]), enabled=bool(p["enabled"] if enabled is None else enabled), echo=bool(p["echo"]),
+        iir=bool(p["iir"]) and cfg["mode"] != "haptic",
+        alpha=float(iir_alpha(p["iir_cutoff"], cfg["network"]["period"])),
+        period_ticks=int(round(cfg["network"]["period"] / Ts)),
+        dmin_mode=DMIN_EXACT if ve else (DMIN_SAMPLES if p["dmin"] == "samples" else DMIN_RANGE),
+        sampling=SAMPLING_HELD if ve else int(SAMPLINGS[p["sampling"]]), every=ve)
 
 
 def model_params(side, n):

@@ -50,8 +50,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pspm.core.pspm import DMIN_RANGE, DMIN_SAMPLES
-from pspm.core.sampled import SAMPLING_HELD, SAMPLINGS, harvest, held_dissipation
+from pspm.core import side
+from pspm.core.sampled import held_dissipation
 from pspm.dynamics.sensor import velocity_alpha
 from pspm.scenarios.config import ConfigError
 from pspm.sim import device as dev
@@ -273,16 +273,16 @@ def simulate(cfg):
     ve_t, ve_T = ve_intervals(cfg)
     nK = len(ve_t)
     sch = schedules(cfg, n_ticks, Ts, ve_t)
-    p = cfg["pspm"]
-    dv, sl = cfg["master"], cfg["slave"]
+    from pspm.sim.model import side_params
+
+    dv = cfg["master"]
     model, mp = model_params(dv, n)
     w = dv["wall"]
     nsub = cfg["physics_substeps"]
+    p1, p2 = side_params(cfg, 0), side_params(cfg, 1)
     P = dev.DeviceModel(
         model=model, mp=mp[None, :], fric=axes(dv["friction"], n)[None, :], flim=float(dv["force_limit"]),
-        K=axes(dv["K"], n), B=axes(dv["B"], n)[None, :], enabled=bool(p["enabled"]),
-        dmin_mode=DMIN_SAMPLES if p["dmin"] == "samples" else DMIN_RANGE, echo=bool(p["echo"]),
-        Ebar=float(dv["Ebar"]), sampling=SAMPLINGS[p["sampling"]], enc=axes(dv["encoder"], n),
+        B=p1.B[None, :], enc=p1.enc, side=p1,
         valpha=float(velocity_alpha(dv["velocity_cutoff"], Ts)), Kh=axes(cfg["operator"]["K"], n),
         Bh=axes(cfg["operator"]["B"], n), **dict(zip(("ph_t1", "ph_kind", "ph_target", "ph_amp", "ph_freq",
                                                       "ph_force"), phase_arrays(cfg["operator"], n), strict=True)),
@@ -290,28 +290,22 @@ def simulate(cfg):
         w_K=float(w["stiffness"]), w_B=float(w["damping"]), nsub=nsub, Ts=Ts,
         period_ticks=int(round(cfg["network"]["period"] / Ts)), n_sent=int(sch[0].n_sent))
     x0d = axes(dv["x0"], n)
-    D = dev.new_data(n, n_ticks, sch[0].n_sent, sch[1].n_sent, sch[1].tick, sch[1].seq, x0d, nsub, True,
+    D = dev.new_data(p1, n, n_ticks, sch[0].n_sent, sch[1].n_sent, sch[1].tick, sch[1].seq, x0d, nsub, True,
                      n_ticks)
-    D.sc[dev.S_E] = dv["E0"] if p["enabled"] else 0.0
-    # the VE side: its reservoir, receiver and log
-    K2, B2, Ebar2 = axes(sl["K"], n), axes(sl["B"], n), float(sl["Ebar"])
-    vsc = np.zeros(dev.N_S)
-    vsc[dev.S_E] = sl["E0"] if p["enabled"] else 0.0
+    # the VE side: its controller (an event at every update, its dissipation exact), its receiver
+    K2, B2 = p2.K, p2.B
+    x, v = np.zeros(n), np.zeros(n)
+    proxy_state(scene, x, v)
+    st2 = side.new_state(p2, x.copy(), max(1, nK))
     vcnt = np.zeros(dev.N_C, np.int64)
     vcnt[dev.C_NEWEST] = -1
     at = np.asarray(sch[0].tick, np.int64)
     aq = np.asarray(sch[0].seq, np.int64)
     seen2 = np.zeros(sch[0].n_sent + 1, np.bool_)
-    vevf, vevx = np.zeros((max(1, nK), dev.N_EVF)), np.zeros((max(1, nK), 4, n))
     charge_audit = cfg["ve"]["audit"] == "charge"
     log = {c: np.zeros((nK, n)) for c in ("x", "v", "x_next", "v_next", "f", "ybar", "tau", "y")}
     logs = {c: np.zeros(nK) for c in ("E", "E_w", "E_w_next", "W", "G", "Dh", "audit_charge")}
-    x, v = np.zeros(n), np.zeros(n)
-    proxy_state(scene, x, v)
-    ybar2, y2, ylatest2 = x.copy(), x.copy(), x.copy()
-    started2 = False
-    H = Dd = debt2 = 0.0
-    held_sum = paid_sum = debt_max = 0.0
+    ybar2, y2 = st2.vec[side.V_YBAR], st2.vec[side.V_Y]
     d = scene.data
     mujoco.mj_step1(scene.model, d)
     done = 0
@@ -322,52 +316,33 @@ def simulate(cfg):
             dev.device_ticks(done, it_k + 1, P, D, len(sch[1].tick), True)
             done = it_k + 1
         lim = math.floor(tk / Ts + 1e-9)
-        if dev.receive(lim, it_k, at, aq, len(at), seen2, D.sent_dE, vcnt, vsc):
-            ylatest2[:] = D.sent_x[vcnt[dev.C_NEWEST]]
-            started2 = True
-        if started2:
-            # an event at every update: the coupling's held dissipation since the previous event
-            Dmin, charge = harvest(SAMPLING_HELD, max(H, 0.0), H, debt2)
-            paid = dev.log_event(tk, ylatest2.copy(), x.copy(), Dmin, charge, H, H, Dd, H, bool(p["enabled"]),
-                                 bool(p["echo"]), K2, Ebar2, ybar2, y2, vsc, vcnt, True, vevf, vevx)
-            debt2 = charge - paid if p["enabled"] else 0.0
-            held_sum += H; paid_sum += paid
-            debt_max = max(debt_max, debt2)
-            H = Dd = 0.0
+        got = dev.receive(lim, it_k, at, aq, len(at), seen2, D.sent_dE, vcnt, st2)
+        if got:
+            side.accept(p2, st2, D.sent_x[vcnt[dev.C_NEWEST]])
+        if side.event_due(p2, st2, k, got):
+            side.run_event(p2, st2, tk, x.copy(), True)
         if k < sch[1].n_sent:
             D.peer_x[k] = x
-            D.peer_dE[k] = vsc[dev.S_PEND_OUT]
-            vsc[dev.S_PEND_OUT] = 0.0
+            D.peer_dE[k] = side.take_dEx(st2)
         log["x"][k] = x; log["v"][k] = v; log["ybar"][k] = ybar2; log["y"][k] = y2
-        logs["E"][k] = vsc[dev.S_E]
+        logs["E"][k] = st2.sc[side.S_E]
         Ew0 = world_energy(d)
         Wk, Dhk, Dk, fk = world_step(mujoco, scene, ybar2.copy(), K2, B2, ve_T[k], x, v)
         Ew1 = world_energy(d)
         G = Ew1 - Ew0 - Wk
-        H += Dhk; Dd += Dk
-        if charge_audit and G > 0.0 and p["enabled"]:
-            debt2 += G            # paid by the next event, like the held control's debt
+        side.book_exact(st2, Dhk, Dk)
+        if charge_audit and G > 0.0 and p2.enabled:
+            side.book_charge(st2, G)      # paid by the next event, like the held control's debt
             logs["audit_charge"][k] = G
         log["x_next"][k] = x; log["v_next"][k] = v; log["f"][k] = fk
         log["tau"][k] = -(K2 * (log["x"][k] - ybar2) + B2 * log["v"][k])    # the coupling at t_k
         logs["E_w"][k] = Ew0; logs["E_w_next"][k] = Ew1; logs["W"][k] = Wk; logs["G"][k] = G; logs["Dh"][k] = Dhk
     if done < n_ticks:
         dev.device_ticks(done, n_ticks, P, D, len(sch[1].tick), True)
-    return _result(cfg, scene, Ts, n_ticks, ve_t, ve_T, sch, P, D, log, logs, vevf, vevx, vsc, vcnt,
-                   (held_sum, paid_sum, debt_max, debt2), Result, packet_table)
+    return _result(cfg, scene, Ts, n_ticks, ve_t, ve_T, sch, D, log, logs, st2, vcnt, Result, packet_table)
 
 
-def _events(F, X):
-    m = len(F)
-    return dict(k=np.arange(1, m + 1), t=F[:, dev.EV_T], E_prev=F[:, dev.EV_EPREV], dEy=F[:, dev.EV_DEY],
-                Dmin_prev=F[:, dev.EV_DMIN], dP=F[:, dev.EV_DP], E=F[:, dev.EV_E], dEx=F[:, dev.EV_DEX],
-                dEd=F[:, dev.EV_DED], x=X[:, dev.EVX_X], y=X[:, dev.EVX_Y], ybar_prev=X[:, dev.EVX_YBP],
-                ybar=X[:, dev.EVX_YB], Dmin_range=F[:, dev.EV_DR], Dmin_samples=F[:, dev.EV_DS], D=F[:, dev.EV_DTRUE],
-                Dmin_held=F[:, dev.EV_DH], charge=F[:, dev.EV_CHARGE], debt=F[:, dev.EV_DEBT])
-
-
-def _result(cfg, scene, Ts, n_ticks, ve_t, ve_T, sch, P, D, log, logs, vevf, vevx, vsc, vcnt, acct2, Result,
-            packet_table):
+def _result(cfg, scene, Ts, n_ticks, ve_t, ve_T, sch, D, log, logs, st2, vcnt, Result, packet_table):
     t = np.arange(n_ticks) * Ts
     # side 2 on the servo ticks: the latest VE update at or before each tick (as the engine logs it)
     kr = np.maximum(np.searchsorted(ve_t, t + 1e-12, side="right") - 1, 0)
@@ -378,8 +353,7 @@ def _result(cfg, scene, Ts, n_ticks, ve_t, ve_T, sch, P, D, log, logs, vevf, vev
     s1 = dict(x=D.sx, v=D.sv, f=D.sf, tau=D.stau, y=D.sy, ybar=D.syb, E=D.sE, ke=D.ske, W=D.sW, xr=D.sxr,
               vr=D.svr)
     servo = {c: np.stack([s1[c], s2[c]]) for c in s1}
-    nev1, nev2 = int(D.cnt[dev.C_NEV]), int(vcnt[dev.C_NEV])
-    events = [_events(D.evf[:nev1], D.evx[:nev1]), _events(vevf[:nev2], vevx[:nev2])]
+    events = [side.event_log(D.side), side.event_log(st2)]
     network = {}
     for d, (name, c) in enumerate((("1->2", vcnt), ("2->1", D.cnt))):
         acc = int(c[dev.C_ACCEPTED])
@@ -391,10 +365,9 @@ def _result(cfg, scene, Ts, n_ticks, ve_t, ve_T, sch, P, D, log, logs, vevf, vev
     sent_dE = np.zeros((2, m + 1))
     sent_dE[0, :sch[0].n_sent] = D.sent_dE[:sch[0].n_sent]
     sent_dE[1, :sch[1].n_sent] = D.peer_dE[:sch[1].n_sent]
-    sc = D.sc
-    evsum = np.array([[sc[dev.S_DR_SUM], sc[dev.S_DS_SUM], sc[dev.S_D_SUM]],
-                      [vsc[dev.S_DR_SUM], vsc[dev.S_DS_SUM], vsc[dev.S_D_SUM]]])
-    acct = np.array([[sc[dev.S_HELD_SUM], sc[dev.S_PAID_SUM], sc[dev.S_DEBT_MAX], sc[dev.S_DEBT]], list(acct2)])
+    scs = np.stack([D.side.sc, st2.sc])
+    evsum = scs[:, [side.S_DR_SUM, side.S_DS_SUM, side.S_D_SUM]]
+    acct = scs[:, [side.S_HELD_SUM, side.S_PAID_SUM, side.S_DEBT_MAX, side.S_DEBT]]
     ve = dict(k=np.arange(len(ve_t)), t=ve_t, T=ve_T, **{c: log[c] for c in ("x", "v", "x_next", "v_next", "f",
                                                                              "ybar")}, **logs)
     return Result(config=cfg, t=t, servo=servo, events=events, network=network,

@@ -12,10 +12,16 @@ from pathlib import Path
 
 import numpy as np
 
+from pspm.core.side import EVENT_AXES, EVENT_COLUMNS
+
 SERVO_AXES = ("x", "v", "f", "tau", "y", "ybar")
-EVENT_SCALARS = ("E_prev", "dEy", "Dmin_prev", "dP", "E", "dEx", "dEd")
-EVENT_AXES = ("x", "y", "ybar_prev", "ybar")
-EVENT_EXTRA = ("Dmin_range", "Dmin_samples", "D", "Dmin_held", "charge", "debt")
+# events.csv: the side controller's one event-row schema (``core.side``), in the order the file
+# has always had (t, the event's energies, the axes, the harvest's detail); the raw jump dP_raw
+# stays in ``Result.events`` (a metric's input), not in the file
+EVENT_SCALARS = EVENT_COLUMNS[1:8]
+EVENT_EXTRA = EVENT_COLUMNS[8:14]
+assert EVENT_SCALARS == ("E_prev", "dEy", "Dmin_prev", "dP", "E", "dEx", "dEd")
+assert EVENT_EXTRA == ("Dmin_range", "Dmin_samples", "D", "Dmin_held", "charge", "debt")
 PACKET_COLS = ("side", "seq", "t_send", "dE", "arrivals", "t_arrival")
 FMT = "%.12g"
 
@@ -75,23 +81,31 @@ def packets_table(pk):
     return list(PACKET_COLS), np.column_stack([np.asarray(pk[c], float) for c in PACKET_COLS])
 
 
-def events_table(res):
-    """(header, (m, c) array) of events.csv, rows in time order (side 1 first at equal times)."""
-    n = res.config["dof"]
+def event_columns(n):
+    """The columns of events.csv for n axes."""
     cols = ["side", "k", "t", *EVENT_SCALARS]
     for c in EVENT_AXES:
         cols += axis_names(c, n)
-    cols += list(EVENT_EXTRA)
-    blocks = []
-    for s in range(2):
-        e = res.events[s]
-        m = len(e["t"])
-        blocks.append(np.hstack([np.full((m, 1), s + 1.0), e["k"][:, None].astype(float), e["t"][:, None],
-                                 *[e[c][:, None] for c in EVENT_SCALARS], *[e[c] for c in EVENT_AXES],
-                                 *[e[c][:, None] for c in EVENT_EXTRA]]))
-    tab = np.vstack(blocks)
+    return cols + list(EVENT_EXTRA)
+
+
+def side_events_table(side, e, n):
+    """(header, (m, c) array) of one side's events (``side`` 1 or 2; ``e`` its event log, as
+    ``core.side.event_log`` returns it): the rows of events.csv, used by the simulator's run
+    directory and by a real-time side's."""
+    m = len(e["t"])
+    tab = np.hstack([np.full((m, 1), float(side)), e["k"][:, None].astype(float), e["t"][:, None],
+                     *[e[c][:, None] for c in EVENT_SCALARS], *[np.asarray(e[c]).reshape(m, n) for c in EVENT_AXES],
+                     *[e[c][:, None] for c in EVENT_EXTRA]])
+    return event_columns(n), tab
+
+
+def events_table(res):
+    """(header, (m, c) array) of events.csv, rows in time order (side 1 first at equal times)."""
+    n = res.config["dof"]
+    tab = np.vstack([side_events_table(s + 1, res.events[s], n)[1] for s in range(2)])
     order = np.lexsort((tab[:, 0], tab[:, 2]))
-    return cols, tab[order]
+    return event_columns(n), tab[order]
 
 
 VE_AXES = ("x", "v", "x_next", "v_next", "f", "ybar")

@@ -135,8 +135,8 @@ def simulate(cfg, method=None):
                                     if acc > 1 else None))
     P = args[2]
     if METHODS[name].module == "pspm":
-        events, sent_dE, evsum, acct, mlog = mod.results(P, S, True), S.sent_dE, S.evsum, S.acct.copy(), None
-        acct[:, 3] = S.debt
+        events, mlog = mod.results(P, S, True), None
+        sent_dE, evsum, acct = mod.totals(P, S)
     else:
         events = [_no_events(cfg["dof"]) for _ in range(2)]
         sent_dE, evsum, acct = mod.sent_energy(P, S), np.zeros((2, 3)), np.zeros((2, 4))
