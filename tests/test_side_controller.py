@@ -152,7 +152,7 @@ def sim_side(cfg, t, xs, vs, ds, ys, dEs, arrivals, n_ticks):
     S = m_pspm.make_state(md, P, np.array([len(ys) + 1, n_ticks // 5 + 2], np.int64), True)
     S.sent_x[0, :len(ys)] = ys
     S.sent_dE[0, :len(ys)] = dEs
-    p = P.sides[1]
+    p = m_pspm.side_of(P, 1)
     flim = cfg["slave"]["force_limit"]
     seen = np.zeros(len(ys) + 1, bool)
     newest = -1
@@ -284,10 +284,10 @@ def test_every_driver_takes_its_parameters_from_side_params():
                         device=ScriptedDevice(xs, vs, ds))
             side.close()
             want = side_params(cfg, s - 1)
-            for got in (side.p, P.sides[s - 1]):
+            for got in (side.p, m_pspm.side_of(P, s - 1)):
                 for f in ctl.SideParams._fields:
                     np.testing.assert_array_equal(getattr(got, f), getattr(want, f), err_msg=f)
-        assert P.sides[0].dmin_mode == (DMIN_SAMPLES if cfg["pspm"]["dmin"] == "samples" else DMIN_RANGE)
+        assert m_pspm.side_of(P, 0).dmin_mode == (DMIN_SAMPLES if cfg["pspm"]["dmin"] == "samples" else DMIN_RANGE)
 
 
 def test_the_haptic_device_and_the_ve_log_the_one_event_schema():

@@ -16,12 +16,26 @@ from collections import namedtuple
 import numpy as np
 
 from pspm.core import side
-from pspm.core.side import S_D_SUM, S_DEBT, S_DEBT_MAX, S_DR_SUM, S_DS_SUM, S_HELD_SUM, S_PAID_SUM, SideState
+from pspm.core.side import (
+    S_D_SUM,
+    S_DEBT,
+    S_DEBT_MAX,
+    S_DR_SUM,
+    S_DS_SUM,
+    S_HELD_SUM,
+    S_PAID_SUM,
+    SideParams,
+    SideState,
+)
 from pspm.coupling._util import copy, hook, rare
 
-#: enabled : bool (``pd``: False); sides : the two sides' ``core.side.SideParams``
-#: (``sim.model.side_params``)
-Params = namedtuple("Params", ["enabled", "sides"])
+#: The two sides' ``core.side.SideParams`` (``sim.model.side_params``), stacked: per side (2, n)
+#: arrays K, B, enc and (2,) arrays of the per-side fields; ``enabled`` (``pd``: False), ``echo``
+#: and ``period_ticks`` are the same for both.  ``side_of(P, s)`` gives side s's record.  (A
+#: tuple of the two records indexed by s would be simpler, but numba copies both records at each
+#: such index in the tick loop.)
+Params = namedtuple("Params", ["enabled", "echo", "period_ticks", "K", "B", "enc", "has_enc", "E0", "Ebar", "iir",
+                               "alpha", "dmin_mode", "sampling", "every"])
 
 #: the two sides' ``core.side.SideState`` arrays stacked along a first axis of 2 (``sc``, ``vec``,
 #: ``fl``, ``evf``, ``evx``), and the packets each side sent: ``sent_x`` (2, m, n) [m],
@@ -33,7 +47,21 @@ def params(cfg, md):
     """``Params`` of a resolved config (``pd``: ``pspm.enabled`` False)."""
     from pspm.sim.model import side_params
 
-    return Params(enabled=bool(cfg["pspm"]["enabled"]), sides=(side_params(cfg, 0), side_params(cfg, 1)))
+    a, b = side_params(cfg, 0), side_params(cfg, 1)
+    assert a.enabled == b.enabled and a.echo == b.echo and a.period_ticks == b.period_ticks
+    two = lambda f, dt=float: np.array([getattr(a, f), getattr(b, f)], dt)
+    return Params(enabled=a.enabled, echo=a.echo, period_ticks=a.period_ticks, K=np.stack([a.K, b.K]),
+                  B=np.stack([a.B, b.B]), enc=np.stack([a.enc, b.enc]), has_enc=two("has_enc", np.bool_),
+                  E0=two("E0"), Ebar=two("Ebar"), iir=two("iir", np.bool_), alpha=two("alpha"),
+                  dmin_mode=two("dmin_mode", np.int64), sampling=two("sampling", np.int64),
+                  every=two("every", np.bool_))
+
+
+@hook
+def side_of(P, s):
+    """Side s's ``core.side.SideParams``."""
+    return SideParams(P.K[s], P.B[s], P.enc[s], P.has_enc[s], P.E0[s], P.Ebar[s], P.enabled, P.echo, P.iir[s],
+                      P.alpha[s], P.period_ticks, P.dmin_mode[s], P.sampling[s], P.every[s])
 
 
 @rare
@@ -43,8 +71,8 @@ def make_state(md, P, n_sent, log):
     # at most an event per tick on a device, per VE update on the proxy (updates may be faster)
     max_ev = max(md.n_ticks, nK) if log else 1
     m = n_sent.max() + 1
-    a = side.new_state(P.sides[0], md.x0[0], max_ev)
-    b = side.new_state(P.sides[1], md.x0[1], max_ev)
+    a = side.new_state(side_of(P, 0), md.x0[0], max_ev)
+    b = side.new_state(side_of(P, 1), md.x0[1], max_ev)
     sc = np.zeros((2, side.N_S)); vec = np.zeros((2, side.N_V, n)); fl = np.zeros((2, side.N_F), np.int64)
     evf = np.zeros((2, a.evf.shape[0], side.N_EVF)); evx = np.zeros((2, a.evf.shape[0], 4, n))
     sc[0] = a.sc; sc[1] = b.sc; vec[0] = a.vec; vec[1] = b.vec
@@ -78,7 +106,7 @@ def on_tick(md, P, S, s, it, t, got, q, r, vr, r_prev, tau_app, tau, log):
     readings [m, m/s], ``r_prev`` the previous tick's, ``tau_app`` the force applied over the last
     tick [N], ``tau`` on entry the force (2) asked for over it.
     """
-    p = P.sides[s]
+    p = side_of(P, s)
     st = _side(S, s)
     if it > 0:
         side.book_tick(p, st, r_prev, r, tau_app, tau, md.Ts)
@@ -117,14 +145,14 @@ def log_values(md, P, S, s, r, y, ybar):
     copy(y, S.vec[s, side.V_Y])
     copy(ybar, S.vec[s, side.V_YBAR])
     sc = S.sc[s]
-    return sc[side.S_E], side.storage(P.sides[s], _side(S, s), r), sc[side.S_N_IN], sc[side.S_N_OUT]
+    return sc[side.S_E], side.storage(side_of(P, s), _side(S, s), r), sc[side.S_N_IN], sc[side.S_N_OUT]
 
 
 @hook
 def ve_event(md, P, S, tk, got, q, x, log):
     """Haptic mode, VE update at t_k: an event at every update (``SideParams.every``) with the
     proxy's exact discrete dissipation since the previous one (``ve_dissipate``)."""
-    p = P.sides[1]
+    p = side_of(P, 1)
     st = _side(S, 1)
     if got:
         side.accept(p, st, S.sent_x[0, q])
