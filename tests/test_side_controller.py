@@ -143,9 +143,12 @@ def runtime_side(cfg, xs, vs, ds, ys, dEs, arrivals, hook=None):
     return s
 
 
-def sim_side(cfg, t, xs, vs, ds, ys, dEs, arrivals, n_ticks):
+def sim_side(cfg, t, xs, vs, ds, ys, dEs, arrivals, n_ticks, truth=None):
     """The simulator's PSPM coupling of side 2 (``coupling.pspm``'s hooks, as ``engine`` calls
-    them) fed the same readings, packets and tick times ``t``; returns its event log."""
+    them) fed the same readings, packets and tick times ``t``; returns its event log.  ``truth``:
+    the plant's true positions (the readings' by default), which the simulator's loop hands to
+    ``after_tick`` and no booking may use (a real side has only its readings)."""
+    truth = xs if truth is None else truth
     md, _, _ = build(cfg)
     P = m_pspm.params(cfg, md)
     n = cfg["dof"]
@@ -180,7 +183,7 @@ def sim_side(cfg, t, xs, vs, ds, ys, dEs, arrivals, n_ticks):
         u = np.clip(tau, -flim, flim)
         fcb = force_change_bound(u, tau_app, p.enc) if (it > 0 and p.has_enc) else 0.0
         tau_app = u
-        m_pspm.after_tick(md, P, S, 1, float(ds[it]), r, xs[it + 1], tau, tau_app, fcb)
+        m_pspm.after_tick(md, P, S, 1, float(ds[it]), truth[it], truth[it + 1], tau, tau_app, fcb)
     return m_pspm.results(P, S, True)[1], S
 
 
@@ -198,6 +201,7 @@ CASES = {
     "iir": ["pspm.iir=true"],
     "no-echo-small-reservoir": ["pspm.echo=false", "slave.Ebar=2e-4", "slave.E0=1e-4"],
     "continuous-saturated": ['pspm.sampling="continuous"', "slave.force_limit=0.4"],
+    "continuous-saturated-encoder": ['pspm.sampling="continuous"', "slave.force_limit=0.4", "slave.encoder=5e-5"],
     "held-saturated-debt": ["slave.force_limit=0.4", "slave.Ebar=1e-6", "slave.E0=0.0", "slave.B=0.2",
                             "slave.K=600.0"],
     "pd": ["pspm.enabled=false"],
@@ -216,7 +220,9 @@ def test_simulator_and_runtime_sides_give_the_same_event_rows_bit_for_bit(case):
     assert np.all(np.diff(t) == TS)                          # dyadic ticks, exactly one period apart
     rt = ctl.event_log(s.st)
     # the simulator's time starts at 0, the side's at its clock's t0 (exact: dyadic)
-    sim, S = sim_side(cfg, t - t[0], xs, vs, ds, ys, dEs, arrivals, n_run)
+    # the plant's truth off the readings by up to an encoder count: every booking is the readings'
+    truth = xs + np.random.default_rng(1).uniform(-5e-5, 5e-5, xs.shape)
+    sim, S = sim_side(cfg, t - t[0], xs, vs, ds, ys, dEs, arrivals, n_run, truth=truth)
     rt["t"] = rt["t"] - t[0]
     assert_rows_equal(rt, sim)
     s.st.sc[ctl.S_TPREV] -= t[0]
@@ -224,7 +230,7 @@ def test_simulator_and_runtime_sides_give_the_same_event_rows_bit_for_bit(case):
     # event, which the side reads from its device at the events only: a log column)
     keep = np.arange(ctl.N_S) != ctl.S_DTRUE
     np.testing.assert_array_equal(s.st.sc[keep], S.sc[1][keep])
-    if case == "continuous-saturated":
+    if case.startswith("continuous-saturated"):
         assert np.any(rt["charge"] > 0.0)                    # the saturation's work was charged
     if case == "pd":
         assert np.all(rt["debt"] == 0.0) and np.any(rt["charge"] > 0.0)   # logged, never owed
@@ -409,6 +415,9 @@ def test_the_simulators_ve_and_the_realtime_mujoco_ve_give_the_same_event_rows(s
     sim = sim_ve(cfg, t, xs, ds, ys, dEs, [(k, q) for k, q in arrivals if k < len(t)])
     assert_rows_equal(rt, sim)
     np.testing.assert_array_equal(rt["Dmin_held"], rt["D"])
+    want = side_params({**cfg, "slave": {**cfg["slave"], "mass": s.cfg["slave"]["mass"]}}, 1)
+    for f in ctl.SideParams._fields:                          # the VE's parameters: side_params'
+        np.testing.assert_array_equal(getattr(s.p, f), getattr(want, f), err_msg=f)
 
 
 def test_the_realtime_mujoco_ve_keeps_its_reservoir_through_pspm_off_and_on(monkeypatch):
