@@ -19,58 +19,31 @@ Every method is a module with the same small compiled interface, called by the s
 
 ``md`` is the run's ``sim.model.Model``, ``P`` the method's parameters (a namedtuple built from
 the config by its ``params(cfg, md)``): its type selects the module when the loop compiles
-(``interface``).  ``METHODS`` maps the names of ``pspm compare`` to them.
-May import pspm.core, pspm.dynamics, pspm.network, pspm.haptics.
+(``interface``).
+
+Each module also declares itself (``DECLARED``, a tuple of ``registry.Method``): its name, its
+config table and checks, whether it runs in haptic mode, and its ``results`` adapter.
+``METHODS`` (name -> ``Method``) is built from those declarations here, and is the one registry:
+the config schema (``pspm.scenarios``), the compiled dispatch (``interface``), the simulator's
+driver (``pspm.sim.run``) and the CLI read it.
+May import: pspm.schema, pspm.core, pspm.dynamics, pspm.network, pspm.haptics.
 """
-from dataclasses import dataclass
+import importlib
 
+from pspm.coupling import pspm as _pspm
+from pspm.coupling import tank as _tank
+from pspm.coupling import tdpa as _tdpa
+from pspm.coupling import wave as _wave
+from pspm.coupling.registry import Method, MethodResults  # noqa: F401
 
-@dataclass(frozen=True)
-class Method:
-    """A coupling method.
-
-    Attributes
-    ----------
-    name : str
-        Its name (``pspm compare --methods``, summary.json ``"method"``).
-    doc : str
-        One line: what it is.
-    module : str
-        The module of its compiled interface (``pspm.coupling.<module>``).
-    table : str or None
-        Its own config table (``tdpa``, ``wave``, ``tank``); None: none.
-    overrides : tuple of (str, object)
-        Config keys it sets (``pd``: ``pspm.enabled = false``).
-    log : str or None
-        Its own per-tick log file in a run directory.
-    """
-
-    name: str
-    doc: str
-    module: str
-    table: str | None = None
-    overrides: tuple = ()
-    log: str | None = None
-
-
-METHODS = {
-    "pspm": Method("pspm", "PSPM, Algorithm 1 (all pspm.* options): set-positions modulated by energy reservoirs",
-                   "pspm", overrides=(("pspm.enabled", True),)),
-    "pd": Method("pd", "plain delayed spring-damper coupling (2) on the raw set-positions", "pspm",
-                 overrides=(("pspm.enabled", False),)),
-    "tdpa": Method("tdpa", "time-domain passivity: observers of the channel's energy, series variable dampers on "
-                   "the set-positions (Ryu, Artigas & Preusche 2010; reflection: Panzirsch et al. 2019)", "tdpa",
-                   table="tdpa", log="tdpa.csv"),
-    "wave": Method("wave", "wave variables with wave integrals and an energy-bounded reconstruction "
-                   "(Niemeyer & Slotine 2004)", "wave", table="wave", log="wave.csv"),
-    "tank": Method("tank", "two-layer approach: PD transparency layer, energy tanks exchanging energy "
-                   "(Franken, Stramigioli et al. 2011)", "tank", table="tank", log="tank.csv"),
-}
-
+#: name -> Method, in the order of ``pspm compare``'s default
+METHODS = {m.name: m for mod in (_pspm, _tdpa, _wave, _tank) for m in mod.DECLARED}
+#: own config table -> the method it belongs to
+METHOD_TABLES = {m.table: m.name for m in METHODS.values() if m.table is not None}
+#: the methods a haptic-mode run can use
+HAPTIC_METHODS = tuple(m.name for m in METHODS.values() if m.haptic)
 
 
 def module(name):
     """The module of method ``name``'s compiled interface."""
-    import importlib
-
     return importlib.import_module(f"pspm.coupling.{METHODS[name].module}")

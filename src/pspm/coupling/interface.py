@@ -5,17 +5,16 @@ numba cannot keep functions in a dict, nor cache a loop that takes functions as 
 function overloaded on the type of its arguments is resolved while the caller compiles.  So the
 simulator's loop calls ``on_tick(md, P, S, ...)`` and gets, for ``P`` a ``tdpa.Params``, the
 TDPA module's ``on_tick``: one loop source, one compiled and cached specialisation per method,
-no switch at run time and no state of the other methods.  ``MODULES`` is the registry.
+no switch at run time and no state of the other methods.  ``MODULES`` is read from the one
+registry, ``pspm.coupling.METHODS``.
 """
 from numba.extending import overload
 
+from pspm.coupling import METHODS, module
 from pspm.coupling import pspm as m_pspm
-from pspm.coupling import tank as m_tank
-from pspm.coupling import tdpa as m_tdpa
-from pspm.coupling import wave as m_wave
 
 #: a method's ``Params`` class -> its module (``pd`` is the PSPM module with ``enabled`` False)
-MODULES = {m.Params: m for m in (m_pspm, m_tdpa, m_wave, m_tank)}
+MODULES = {module(name).Params: module(name) for name in METHODS}
 
 
 def _mod(P):

@@ -225,3 +225,23 @@ def results(P, S, log):
             D=F[:, EV_DTRUE], Dmin_held=F[:, EV_DH], charge=F[:, EV_CHARGE], debt=F[:, EV_DEBT],
             dP_raw=F[:, EV_DPY]))
     return events
+
+
+# -- the registration of pspm and pd (``pspm.coupling.registry``) --------------------------------
+from pspm.coupling.registry import Method, MethodResults  # noqa: E402 (appended: the body above is the side's)
+
+
+def method_results(md, P, S, t, log):
+    """The ``results`` adapter of the registry: events, packets' dE, dissipation sums and
+    accounting (the final debt in column 3) of a run's state; no method log."""
+    acct = S.acct.copy()
+    acct[:, 3] = S.debt
+    return MethodResults(results(P, S, log), S.sent_dE, S.evsum, acct, None)
+
+
+DECLARED = (
+    Method("pspm", "PSPM, Algorithm 1 (all pspm.* options): set-positions modulated by energy reservoirs", "pspm",
+           results=method_results, haptic=True, overrides=(("pspm.enabled", True),)),
+    Method("pd", "plain delayed spring-damper coupling (2) on the raw set-positions", "pspm",
+           results=method_results, haptic=True, overrides=(("pspm.enabled", False),)),
+)

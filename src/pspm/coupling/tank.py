@@ -25,6 +25,8 @@ from collections import namedtuple
 import numpy as np
 
 from pspm.coupling._util import copy, hook, rare
+from pspm.coupling.registry import Method, logged_results
+from pspm.schema import ConfigError, Spec
 
 #: H0, H_max, H_min, H_d : (2,) [J]; share : fraction of the energy above H_d sent per packet
 Params = namedtuple("Params", ["H0", "H_max", "H_min", "H_d", "share"])
@@ -153,3 +155,25 @@ def results(md, P, S, t):
     totals = {"withheld": S.withheld.copy(), "overflow": S.overflow.copy(), "debt_final": S.debt.copy(),
               "debt_max": S.debt_max.copy(), "sent": S.n_out.copy(), "received": S.n_in.copy()}
     return {"table": log, "totals": totals}
+
+
+def check(cfg):
+    """The checks across the ``tank.*`` keys of a resolved config."""
+    t = cfg["tank"]
+    if t["H_min"] >= t["H_max"]:
+        raise ConfigError(f"tank.H_min: must be < tank.H_max ({t['H_max']:g} J), got {t['H_min']:g}")
+    if t["H_d"] > t["H_max"]:
+        raise ConfigError(f"tank.H_d: must be <= tank.H_max ({t['H_max']:g} J), got {t['H_d']:g}")
+
+
+DECLARED = (Method(
+    "tank", "two-layer approach: PD transparency layer, energy tanks exchanging energy (Franken, Stramigioli et "
+    "al. 2011)", "tank", results=logged_results(sent_energy, results), table="tank", log="tank.csv", check=check,
+    specs={
+        "tank.H_max": Spec("float", 0.03, "tank: tank capacity, energy above it is dissipated [J]", gt=0, hi=1.0e3),
+        "tank.H_min": Spec("float", 1.0e-3, "tank: level the passivity layer keeps after a tick's predicted "
+                           "outflow [J]", lo=0, hi=1.0e3),
+        "tank.H_d": Spec("float", 0.015, "tank: level above which a side shares its tank [J]", lo=0, hi=1.0e3),
+        "tank.share": Spec("float", 0.1, "tank: fraction of the energy above tank.H_d sent with each packet",
+                           gt=0, hi=1),
+    }),)

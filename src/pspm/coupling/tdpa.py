@@ -43,6 +43,8 @@ import numpy as np
 from pspm.core.pspm import spring_energy
 from pspm.core.sampled import held_dissipation
 from pspm.coupling._util import copy, hook, rare
+from pspm.coupling.registry import Method, logged_results
+from pspm.schema import Spec
 
 #: per-event log columns (``tdpa.csv``)
 EV_T, EV_AVAIL, EV_DPY, EV_DP, EV_LAM, EV_EIN, EV_EOUT, EV_C, EV_T_SENT = range(9)
@@ -246,3 +248,14 @@ def results(md, P, S, t):
               "debt_final": S.debt.copy(), "debt_max": S.debt_max.copy(), "pc_events": S.n_pc.copy(),
               "E_in": S.Ein.copy(), "E_out": S.Eout.copy()}
     return {"table": log, "totals": totals}
+
+
+DECLARED = (Method(
+    "tdpa", "time-domain passivity: observers of the channel's energy, series variable dampers on the set-positions "
+    "(Ryu, Artigas & Preusche 2010; reflection: Panzirsch et al. 2019)", "tdpa",
+    results=logged_results(sent_energy, results), table="tdpa", log="tdpa.csv",
+    specs={
+        "tdpa.reflection": Spec("bool", False, "tdpa: keep energy a port puts in for reflection at that port "
+                                "(Panzirsch et al. 2019) before transmitting the rest"),
+        "tdpa.reserve": Spec("float", 0.03, "tdpa: size of the reflection reserve [J]", gt=0, hi=1.0e3),
+    }),)

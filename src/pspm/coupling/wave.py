@@ -48,6 +48,8 @@ import numpy as np
 
 from pspm.core.pspm import spring_energy
 from pspm.coupling._util import copy, hook, rare
+from pspm.coupling.registry import Method, logged_results
+from pspm.schema import Spec
 
 #: b : wave impedance [N s/m]; sq : sqrt(2 b); E0 : (2,) initial wave-energy budget [J];
 #: C_max : (2,) the budget's capacity [J] (inf: none); period : packet period [s]
@@ -253,3 +255,14 @@ def results(md, P, S, t):
               "wave_energy_sent": S.Eo.copy(),
               "wave_energy_credited": S.Ecred.copy()}
     return {"table": log, "totals": totals}
+
+
+DECLARED = (Method(
+    "wave", "wave variables with wave integrals and an energy-bounded reconstruction (Niemeyer & Slotine 2004)",
+    "wave", results=logged_results(sent_energy, results), table="wave", log="wave.csv",
+    specs={
+        "wave.b": Spec("float", 5.0, "wave: wave impedance b [N s/m] (default: the scenarios' coupling damping B)",
+                       gt=0, hi=1.0e6),
+        "wave.C_max": Spec("float", 0.0, "wave: capacity of a side's wave-energy budget, received energy beyond it "
+                           "is dissipated [J]; 0: no limit", lo=0, hi=1.0e3),
+    }),)

@@ -9,7 +9,6 @@ names the key and what is allowed.
 import copy
 import math
 import tomllib
-from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
@@ -17,7 +16,9 @@ import numpy as np
 
 from pspm.dynamics.interaction import PHASE_KINDS, tremor_frequencies
 from pspm.dynamics.robots import MODELS
+from pspm.coupling import HAPTIC_METHODS, METHOD_TABLES, METHODS  # noqa: F401 (re-exported)
 from pspm.network.channel import DELAYS, read_trace
+from pspm.schema import ConfigError, Spec  # noqa: F401 (ConfigError, Spec: part of this module's API)
 
 DMIN_MODES = ("range", "samples")
 SAMPLING_MODES = ("held", "continuous")
@@ -38,23 +39,6 @@ TREMOR_FREQ_MAX = 50.0
 #: default_rng(seed), the VE's default_rng([seed, 7]))
 TREMOR_STREAM = 11
 TREMOR_KINDS = ("hold", "minjerk")
-
-
-class ConfigError(ValueError):
-    """A bad scenario or override; the message is one line naming the key."""
-
-
-@dataclass(frozen=True)
-class Spec:
-    """One config key: its kind, default, bounds and meaning (with units)."""
-
-    kind: str            # float, int, bool, str, choice, axes (float or per-axis list), phases
-    default: object
-    doc: str
-    lo: float | None = None        # inclusive lower bound
-    gt: float | None = None        # exclusive lower bound
-    hi: float | None = None        # inclusive upper bound
-    choices: tuple = ()
 
 
 def _side(name):
@@ -151,27 +135,11 @@ SCHEMA = {
                         "T_k is split into equal substeps no longer", lo=0, hi=0.01),
     "ve.audit": Spec("choice", "report", "haptic, mujoco: 'report' the energy the MuJoCo world generates, or "
                      "'charge' it to the VE reservoir like a debt", choices=VE_AUDITS),
-    # the other coupling methods of `pspm compare` (each table only with its method)
-    "tdpa.reflection": Spec("bool", False, "tdpa: keep energy a port puts in for reflection at that port "
-                            "(Panzirsch et al. 2019) before transmitting the rest"),
-    "tdpa.reserve": Spec("float", 0.03, "tdpa: size of the reflection reserve [J]", gt=0, hi=1.0e3),
-    "wave.b": Spec("float", 5.0, "wave: wave impedance b [N s/m] (default: the scenarios' coupling damping B)", gt=0,
-                   hi=1.0e6),
-    "wave.C_max": Spec("float", 0.0, "wave: capacity of a side's wave-energy budget, received energy beyond it is "
-                       "dissipated [J]; 0: no limit", lo=0, hi=1.0e3),
-    "tank.H_max": Spec("float", 0.03, "tank: tank capacity, energy above it is dissipated [J]", gt=0, hi=1.0e3),
-    "tank.H_min": Spec("float", 1.0e-3, "tank: level the passivity layer keeps after a tick's predicted "
-                       "outflow [J]", lo=0, hi=1.0e3),
-    "tank.H_d": Spec("float", 0.015, "tank: level above which a side shares its tank [J]", lo=0, hi=1.0e3),
-    "tank.share": Spec("float", 0.1, "tank: fraction of the energy above tank.H_d sent with each packet",
-                       gt=0, hi=1),
 }
+# each coupling method's own table, as its module declares it (``pspm.coupling.METHODS``)
+for _m in METHODS.values():
+    SCHEMA.update(_m.specs)
 
-#: config tables of one coupling method each (``pspm.coupling.METHODS``): a run of another
-#: method may not set them, and its resolved config does not hold them
-METHOD_TABLES = {"tdpa": "tdpa", "wave": "wave", "tank": "tank"}
-#: the methods a haptic-mode run can use (the VE proxy of Sec. IV is PSPM's)
-HAPTIC_METHODS = ("pspm", "pd")
 #: keys whose default depends on other keys (filled in by ``validate``)
 DERIVED = frozenset({"device.watchdog", "ve.axes"})
 
@@ -402,12 +370,8 @@ def validate(raw, base_dir=None, method=None):
     if method is not None and out["mode"] == "haptic" and method not in HAPTIC_METHODS:
         raise ConfigError(f"mode: 'haptic' runs with the methods {', '.join(HAPTIC_METHODS)} only (the virtual "
                           f"proxy of Sec. IV is PSPM's), got method {method!r}")
-    if method == "tank":
-        t = out["tank"]
-        if t["H_min"] >= t["H_max"]:
-            raise ConfigError(f"tank.H_min: must be < tank.H_max ({t['H_max']:g} J), got {t['H_min']:g}")
-        if t["H_d"] > t["H_max"]:
-            raise ConfigError(f"tank.H_d: must be <= tank.H_max ({t['H_max']:g} J), got {t['H_d']:g}")
+    if method in METHODS and METHODS[method].check is not None:      # the checks across its own keys
+        METHODS[method].check(out)
     ve = out["ve"]
     if ve["T_max"] < ve["T_min"]:
         raise ConfigError(f"ve.T_max: must be >= ve.T_min ({ve['T_min']:g} s), got {ve['T_max']:g}")

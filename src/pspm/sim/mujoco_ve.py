@@ -258,7 +258,8 @@ def world_step(mujoco, scene, ybar, K2, B2, T, x, v):
 
 def simulate(cfg):
     """Simulate a haptic config with a MuJoCo VE; returns a ``pspm.sim.run.Result``."""
-    from pspm.sim.run import Result, axes, model_params, packet_table, phase_arrays, schedules, ve_intervals
+    from pspm.sim.model import axes, model_params, phase_arrays, schedules, ve_intervals
+    from pspm.sim.result import Result, packet_table
 
     mujoco = import_mujoco()
     if cfg["ve"]["T_kind"] == "measured":
