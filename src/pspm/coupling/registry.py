@@ -6,8 +6,9 @@ Each method's module declares ``DECLARED``, a tuple of ``Method``; ``pspm.coupli
 built from them and is the one registry the rest of pspm reads.  May import numpy and
 ``pspm.schema``.
 """
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
+from pspm.coupling import HAPTIC_METHODS, METHOD_TABLES, METHODS  # noqa: F401 (re-exported)
 from pspm.dynamics.interaction import PHASE_KINDS, tremor_frequencies
 from pspm.dynamics.robots import MODELS
-from pspm.coupling import HAPTIC_METHODS, METHOD_TABLES, METHODS  # noqa: F401 (re-exported)
 from pspm.network.channel import DELAYS, read_trace
 from pspm.schema import ConfigError, Spec  # noqa: F401 (ConfigError, Spec: part of this module's API)
 
