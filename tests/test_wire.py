@@ -13,6 +13,7 @@ from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from pspm.bench import crypto_costs, loopback_roundtrip
 from pspm.network import ACCEPT, DUPLICATE, STALE
 from pspm.runtime import receiver as receiver_mod
 from pspm.runtime import session as session_mod
@@ -28,11 +29,9 @@ from pspm.runtime.wire import (
     DecodeStats,
     Packet,
     check_insecure_allowed,
-    crypto_costs,
     data_size,
     keygen,
     load_key,
-    loopback_roundtrip,
 )
 from pspm.scenarios import resolve
 

@@ -21,6 +21,8 @@ of core time for the five).
 (delay, loss, duplication) on a local Dask cluster, timed end to end, with the parallel
 efficiency against the same runs timed one after the other in this process.
 """
+import os
+import socket
 import subprocess
 import sys
 import tempfile
@@ -28,6 +30,103 @@ import time
 
 from pspm.scenarios import resolve
 from pspm.sim import engine, run
+
+
+# -- the transport's costs (wire format 2, ``pspm.runtime.wire``) --------------------------------
+def crypto_costs(n=5000, n_handshakes=200, dof=1):
+    """Cost of the cryptography alone, in this process (no socket).
+
+    Returns
+    -------
+    dict
+        ``seal_us``, ``open_us``: one data datagram sealed / opened and checked [us] (mean of
+        ``n``); ``handshake_us``: a whole handshake, both ends (hello written and read, reply
+        written and read, the session keys derived) [us] (mean of ``n_handshakes``);
+        ``hello_replay_us``: a replayed hello read and refused by the responder [us].
+    """
+    from pspm.runtime.session import Transport
+
+    key, cfg_pro = os.urandom(32), b"bench"
+    x = tuple(0.01 * (i + 1) for i in range(dof))
+    t0 = time.perf_counter()
+    pairs = []
+    for _ in range(n_handshakes):
+        a = Transport(key, initiator=True, prologue=cfg_pro, dof=dof)
+        b = Transport(key, initiator=False, prologue=cfg_pro, dof=dof)
+        hello = a.poll(0.0)[0]
+        reply = b.receive(hello, 0.0)[2]
+        a.receive(reply, 0.0)
+        pairs.append((a, b, hello))
+    handshake = (time.perf_counter() - t0) / n_handshakes * 1e6
+    a, b, hello = pairs[-1]
+    t0 = time.perf_counter()
+    for i in range(n_handshakes):
+        why = b.receive(hello, 1.0 + i)[0]      # a second apart: within the responder's hello rate
+    hello_replay = (time.perf_counter() - t0) / n_handshakes * 1e6
+    if why != "hello_replay":
+        raise RuntimeError(f"crypto bench: a replayed hello was not refused as such ({why})")
+    datagrams = []
+    t0 = time.perf_counter()
+    for i in range(n):
+        datagrams.append(a.seal(float(i), x, 1e-6))
+    seal = (time.perf_counter() - t0) / n * 1e6
+    t0 = time.perf_counter()
+    for d in datagrams:
+        reason = b.receive(d, 0.0)[0]
+    open_ = (time.perf_counter() - t0) / n * 1e6
+    if reason != "ok":
+        raise RuntimeError(f"crypto bench: data rejected ({reason})")
+    return {"seal_us": seal, "open_us": open_, "handshake_us": handshake, "hello_replay_us": hello_replay,
+            "n": n, "n_handshakes": n_handshakes}
+
+
+def loopback_roundtrip(n=2000, dof=1):
+    """Round trip of a packet on 127.0.0.1 through wire format 2: seal, sendto, recvfrom, replay
+    window, open and check, seal the reply, send it back, receive and open it.
+
+    Returns
+    -------
+    dict
+        ``roundtrip_us_p50``, ``roundtrip_us_p99`` [us] over ``n`` round trips (after a short
+        untimed warm-up), and ``n``.
+    """
+    import numpy as np
+
+    from pspm.runtime.session import Transport
+    from pspm.runtime.wire import data_size
+
+    key, pro = os.urandom(32), b"bench"
+    a = Transport(key, initiator=True, prologue=pro, dof=dof)
+    b = Transport(key, initiator=False, prologue=pro, dof=dof)
+    a.receive(b.receive(a.poll(0.0)[0], 0.0)[2], 0.0)      # the handshake; a's first packet confirms it
+    x = tuple(0.01 * (i + 1) for i in range(dof))
+    size = data_size(dof)
+    us = np.empty(n)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sa, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sb:
+        sa.bind(("127.0.0.1", 0))
+        sb.bind(("127.0.0.1", 0))
+        sa.settimeout(2.0)             # loopback does not lose one datagram in flight; never hang
+        sb.settimeout(2.0)
+        a_addr, b_addr = sa.getsockname(), sb.getsockname()
+        warm = min(50, n)
+        for i in range(-warm, n):
+            t0 = time.perf_counter_ns()
+            sa.sendto(a.seal(time.monotonic(), x, 1e-6), b_addr)
+            got, _ = sb.recvfrom(size + 1)
+            why, pkt, _ = b.receive(got, 0.0)
+            if pkt is None:
+                raise RuntimeError(f"loopback round trip: forward packet rejected ({why})")
+            sb.sendto(b.seal(pkt.t_send, pkt.x, pkt.dE), a_addr)
+            got, _ = sa.recvfrom(size + 1)
+            why, back, _ = a.receive(got, 0.0)
+            if back is None:
+                raise RuntimeError(f"loopback round trip: reply rejected ({why})")
+            if i >= 0:
+                us[i] = (time.perf_counter_ns() - t0) / 1e3
+    return {"roundtrip_us_p50": float(np.percentile(us, 50)) if n else float("nan"),
+            "roundtrip_us_p99": float(np.percentile(us, 99)) if n else float("nan"), "n": int(n)}
+
 
 BENCH_SCENARIOS = ("contact", "haptic-push")
 
@@ -67,7 +166,7 @@ def bench(repeat=5, names=BENCH_SCENARIOS, udp=True, flood=True, compare=True):
     """{name: {realtime_factor, core_seconds, cold_start_seconds, simulated_seconds}} and, with
     ``compare``, ``compare`` (``bench_compare``); with ``udp``, ``udp_loopback``: the round trip
     of a packet through seal, socket, replay window and open on loopback (p50, p99 [us]) and
-    ``crypto`` (``wire.crypto_costs``); with ``flood``, ``flood`` (``flood_bench``)."""
+    ``crypto`` (``crypto_costs``); with ``flood``, ``flood`` (``flood_bench``)."""
     res = {}
     for name in names:
         cfg = resolve(name)
@@ -90,8 +189,6 @@ def bench(repeat=5, names=BENCH_SCENARIOS, udp=True, flood=True, compare=True):
     if compare:
         res["compare"] = bench_compare(repeat=repeat)
     if udp:
-        from pspm.runtime.wire import crypto_costs, loopback_roundtrip
-
         res["udp_loopback"] = loopback_roundtrip(n=2000)
         res["crypto"] = crypto_costs()
     if flood:
