@@ -8,12 +8,19 @@ page plots (``aggregate``, pure data) and streams it over a WebSocket; the page 
 uPlot, vendored with its license, no CDN) sends back the operator's pointer and the controls,
 checked here and again by each side.
 
-May import pspm.runtime and pspm.scenarios; the web stack only inside ``server``.
+May import: pspm.extras, pspm.scenarios, pspm.sim, pspm.runtime; never pspm.apps or the CLI; the
+web stack only inside ``server``.
 """
 
 
-class DependencyNotInstalled(ImportError):
-    """The dashboard's web stack is missing; the message names the extra to install."""
+from pspm.extras import MissingExtra
+
+
+class DependencyNotInstalled(MissingExtra):
+    """The dashboard's web stack is missing; the message names the extra to install
+    (``pspm.extras.MissingExtra`` under its old name)."""
+
+    extra = "dashboard"
 
 
 def require():

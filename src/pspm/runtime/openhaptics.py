@@ -52,6 +52,8 @@ import time
 
 import numpy as np
 
+from pspm.extras import MissingExtra
+
 __all__ = ["DependencyNotInstalled", "OpenHapticsDevice", "OpenHapticsError"]
 
 EXTRA_MESSAGE = "the openhaptics device needs the 'openhaptics' extra: pip install 'pspm[openhaptics]'"
@@ -88,8 +90,11 @@ _REQUIRED = {
 }
 
 
-class DependencyNotInstalled(ImportError):
-    """pyOpenHaptics or the OpenHaptics native library (libHD) is not available."""
+class DependencyNotInstalled(MissingExtra):
+    """pyOpenHaptics or the OpenHaptics native library (libHD) is not available (``pspm.extras.MissingExtra``
+    under its old name)."""
+
+    extra = "openhaptics"
 
 
 class OpenHapticsError(RuntimeError):

@@ -15,9 +15,14 @@ import json
 import os
 from pathlib import Path
 
+from pspm.extras import MissingExtra
 
-class DependencyNotInstalled(ImportError):
-    """A package of the ``sweep`` extra (dask.distributed, pyarrow, tqdm) is not installed."""
+
+class DependencyNotInstalled(MissingExtra):
+    """A package of the ``sweep`` extra (dask.distributed, pyarrow, tqdm) is not installed
+    (``pspm.extras.MissingExtra`` under its old name)."""
+
+    extra = "sweep"
 
 
 EXTRA_MESSAGE = "pspm sweep needs the 'sweep' extra ({}): pip install 'pspm[sweep]'"
