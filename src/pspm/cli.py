@@ -225,9 +225,11 @@ def _cmd_sweep(a):
 
 def _cmd_sweep_plot(a):
     from pspm.plotting.sweep import plot_sweep
+    from pspm.sweep.maps import read_maps
 
-    for path in plot_sweep(a.dir, x=a.x, y=a.y, metrics=a.metric or None, methods=a.method or None,
-                           largest=a.largest, figdir=a.out):
+    title, figures = read_maps(a.dir, x=a.x, y=a.y, metrics=a.metric or None, methods=a.method or None,
+                               largest=a.largest)
+    for path in plot_sweep(figures, Path(a.out) if a.out else Path(a.dir) / "maps", title=title):
         print(path)
     return 0
 

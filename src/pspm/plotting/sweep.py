@@ -1,4 +1,5 @@
-"""Robustness maps of a sweep: one heatmap panel per method (``pspm sweep plot``)."""
+"""Robustness maps of a sweep: one heatmap panel per method (``pspm sweep plot``; the maps as
+data come from ``pspm.sweep.maps``)."""
 from pathlib import Path
 
 import numpy as np
@@ -52,47 +53,8 @@ def plot_maps(maps, path, *, title=""):
     return Path(path)
 
 
-def plot_sweep(out, *, x=None, y=None, metrics=None, methods=None, largest=None, figdir=None):
-    """The maps of a sweep directory as PNG files (``FIGDIR/<metric>.png``, default ``OUT/maps``).
-
-    ``x``, ``y`` default to the SPEC's ``[plot]`` table or its first two axes; ``metrics`` to the
-    SPEC's ``plot.metrics`` or ``DEFAULT_MAPS`` (those kept); with ``largest`` (or the SPEC's
-    ``plot.largest`` when no metric is given) the map is ``largest_ok``.  Returns the paths.
-    """
-    from pspm.scenarios import ConfigError
-    from pspm.sweep import store
-    from pspm.sweep.maps import DEFAULT_MAPS, cell_means, largest_ok
-    from pspm.sweep.points import ROW_METRICS
-
-    saved = store.read_spec(out)
-    if saved is None:
-        raise ConfigError(f"{out}: not a sweep directory (no {store.SPEC_FILE})")
-    spec = saved["spec"]
-    table = store.read_rows(out)
-    if table.num_rows == 0:
-        raise ConfigError(f"{out}: holds no rows yet")
-    plot = spec.get("plot", {})
-    names = list(spec["axes"])
-    x = x or plot.get("x") or names[0]
-    rest = [n for n in names if n != x]
-    y = y or plot.get("y") or (rest[0] if rest else None)
-    if y is None:
-        raise ConfigError("--y: the sweep varies one axis only; a map needs two")
-    if x == y:
-        raise ConfigError(f"--y: the same axis as --x ({x!r})")
-    if largest is None and not metrics:
-        largest = plot.get("largest")
-    figdir = Path(figdir) if figdir else Path(out) / "maps"
-    title = spec.get("description") or Path(spec.get("source", "")).name
-    paths = []
-    if largest:
-        maps = largest_ok(table, spec, x, y, largest, methods=methods)
-        paths.append(plot_maps(maps, figdir / f"largest-{largest}.png", title=title))
-        if not metrics:
-            return paths
-    metrics = metrics or plot.get("metrics") or [m for m in DEFAULT_MAPS if m in spec["metrics"]]
-    for metric in metrics:
-        unit = ROW_METRICS[metric].unit if metric in ROW_METRICS else ""
-        maps = cell_means(table, spec, x, y, metric, methods=methods, unit=unit)
-        paths.append(plot_maps(maps, figdir / f"{metric}.png", title=title))
-    return paths
+def plot_sweep(figures, figdir, *, title=""):
+    """Draw a sweep's maps (``pspm.sweep.maps.read_maps``: ``[(name, [Map, ...]), ...]``) as
+    ``FIGDIR/<name>.png``, one figure per name; returns the paths."""
+    figdir = Path(figdir)
+    return [plot_maps(maps, figdir / f"{name}.png", title=title) for name, maps in figures]

@@ -173,3 +173,47 @@ def largest_ok(table, spec, x, y, key, *, methods=None):
         out.append(Map(x, y, xs, ys, xlog, ylog, z, f"largest {key} stable and passive", m,
                        z_log=ak.get("scale") == "log"))
     return out
+
+
+def read_maps(out, *, x=None, y=None, metrics=None, methods=None, largest=None):
+    """The maps of a sweep directory (``pspm sweep plot``): ``(title, [(name, [Map, ...]), ...])``,
+    one figure per name (``largest-<axis>`` or a metric), one ``Map`` per method.
+
+    ``x``, ``y`` default to the SPEC's ``[plot]`` table or its first two axes; ``metrics`` to the
+    SPEC's ``plot.metrics`` or ``DEFAULT_MAPS`` (those kept); with ``largest`` (or the SPEC's
+    ``plot.largest`` when no metric is given) the map is ``largest_ok``.
+    """
+    from pathlib import Path
+
+    from pspm.sweep import store
+    from pspm.sweep.points import ROW_METRICS
+
+    saved = store.read_spec(out)
+    if saved is None:
+        raise ConfigError(f"{out}: not a sweep directory (no {store.SPEC_FILE})")
+    spec = saved["spec"]
+    table = store.read_rows(out)
+    if table.num_rows == 0:
+        raise ConfigError(f"{out}: holds no rows yet")
+    plot = spec.get("plot", {})
+    names = list(spec["axes"])
+    x = x or plot.get("x") or names[0]
+    rest = [n for n in names if n != x]
+    y = y or plot.get("y") or (rest[0] if rest else None)
+    if y is None:
+        raise ConfigError("--y: the sweep varies one axis only; a map needs two")
+    if x == y:
+        raise ConfigError(f"--y: the same axis as --x ({x!r})")
+    if largest is None and not metrics:
+        largest = plot.get("largest")
+    title = spec.get("description") or Path(spec.get("source", "")).name
+    figures = []
+    if largest:
+        figures.append((f"largest-{largest}", largest_ok(table, spec, x, y, largest, methods=methods)))
+        if not metrics:
+            return title, figures
+    metrics = metrics or plot.get("metrics") or [m for m in DEFAULT_MAPS if m in spec["metrics"]]
+    for metric in metrics:
+        unit = ROW_METRICS[metric].unit if metric in ROW_METRICS else ""
+        figures.append((metric, cell_means(table, spec, x, y, metric, methods=methods, unit=unit)))
+    return title, figures
