@@ -383,6 +383,7 @@ def _side_args(out, port, peer_port, **kw):
 
 @pytest.mark.parametrize("how", ["nan", "raise"])
 def test_fault_or_exception_still_writes_the_logs(how, tmp_path, monkeypatch):
+    from pspm.apps.side import side_main
     from pspm.runtime import side as side_mod
 
     made, real = [], side_mod.DEVICES["sim"]
@@ -397,10 +398,10 @@ def test_fault_or_exception_still_writes_the_logs(how, tmp_path, monkeypatch):
     port, peer_port = free_ports(2)
     out = tmp_path / "slave"
     if how == "nan":
-        assert side_mod.side_main(_side_args(out, port, peer_port)) == 1
+        assert side_main(_side_args(out, port, peer_port)) == 1
     else:
         with pytest.raises(RuntimeError, match="unplugged"):
-            side_mod.side_main(_side_args(out, port, peer_port))
+            side_main(_side_args(out, port, peer_port))
     s, sv, ev = check_side_dir(out, 2)
     assert s["aborted"] is True
     if how == "nan":

@@ -25,12 +25,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from pspm.cli import main as cli_main
 from pspm.network.channel import draw_copies, load_delay_spec, make_schedule
-from pspm.runtime.relay import Relay, parse_addr, relay_main
+from pspm.runtime.relay import Relay, parse_addr
 from pspm.scenarios import resolve
 
 HOST = "127.0.0.1"
 HANG = 30.0           # [s] guard against a hung test only; never a timing assertion
+
+
+def relay_main(argv):
+    """``pspm relay ARGV`` through the one parser tree; returns the exit code."""
+    return cli_main(["relay", *argv])
 
 
 def five_sigma(n, p):
@@ -552,7 +558,7 @@ def test_cli_duration_writes_stats(tmp_path, capsys):
 def test_cli_signal_stops_cleanly(sig, tmp_path):
     master, slave = Endpoint(), Endpoint()
     stats = tmp_path / "stats.json"
-    argv = [sys.executable, "-m", "pspm.runtime.relay", "--config", "contact",
+    argv = [sys.executable, "-m", "pspm", "relay", "--config", "contact",
             "--set", "network.delay.min=0.001", "--set", "network.delay.max=0.002",
             "--listen-master", f"{HOST}:0", "--listen-slave", f"{HOST}:0",
             "--master", f"{HOST}:{master.addr[1]}", "--slave", f"{HOST}:{slave.addr[1]}",

@@ -1,7 +1,11 @@
-"""Command line: ``pspm list | run | compare | reproduce | bench | sweep | side | relay | teleop | keygen``.
+"""Command line: ``pspm list | run | compare | reproduce | bench | sweep [run|plot] | side | relay | teleop |
+keygen``, one parser tree (``_parser``).
 
 Bad input (unknown scenario or key, wrong type, out-of-range value) prints one line
-``pspm: error: ...`` and exits with 2 before anything is written.
+``pspm: error: ...`` and exits with 2 before anything is written; so does a missing optional
+part (``pspm.extras.MissingExtra``, naming the extra to install).  Values of one kind are parsed
+by one function each (``pspm.parse``: host:port, durations, partitions T0:T1).  A closed output
+pipe (``pspm list | head -1``) ends the command quietly with 0.
 """
 import argparse
 import json
@@ -163,6 +167,35 @@ def _cmd_keygen(a):
     return 0
 
 
+def _arg(parse, name):
+    """An argparse ``type`` from a parser of ``pspm.parse`` (ValueError -> argparse's usage error)."""
+    def typ(text):
+        try:
+            return parse(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    typ.__name__ = name
+    return typ
+
+
+def _hostport_arg(allow_zero):
+    from pspm.parse import hostport
+
+    return _arg(lambda text: hostport(text, allow_zero=allow_zero), "HOST:PORT")
+
+
+def _duration_arg():
+    from pspm.parse import duration
+
+    return _arg(duration, "duration")
+
+
+def _partition_arg():
+    from pspm.parse import partition
+
+    return _arg(partition, "T0:T1")
+
+
 def _int_arg(name):
     def parse(text):
         try:
@@ -196,17 +229,6 @@ def _dashboard_args(p):
     p.add_argument("--open", action="store_true", help="with --dashboard: open the page in the web browser")
 
 
-def _duration(text):
-    """--duration: a finite number of seconds > 0 (checked before anything opens)."""
-    try:
-        v = float(text)
-    except ValueError:
-        v = math.nan
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got {text!r}")
-    return v
-
-
 def _cmd_sweep(a):
     from pspm.scenarios import ConfigError
     from pspm.sweep.spec import load_spec
@@ -235,23 +257,23 @@ def _cmd_sweep_plot(a):
 
 
 def _cmd_side(a):
-    from pspm.runtime.side import side_main
+    from pspm.apps.side import side_main
 
     return side_main(a)
 
 
+def _cmd_relay(a):
+    from pspm.apps.relay import relay_main
+
+    return relay_main(a)
+
+
 def _cmd_teleop(a):
+    from pspm.apps.teleop import teleop
     from pspm.runner import format_summary
-    from pspm.runtime.teleop import teleop
     from pspm.scenarios import ConfigError
 
-    parts = []
-    for p in a.partition:
-        t0, _, t1 = p.partition(":")
-        try:
-            parts.append((float(t0), float(t1)))
-        except ValueError:
-            raise ConfigError(f"--partition: expected T0:T1 in seconds, got {p!r}") from None
+    parts = list(a.partition)
     if a.realtime_priority is not None and not a.realtime:
         raise ConfigError("--realtime-priority: only with --realtime")
     if a.realtime:
@@ -344,7 +366,7 @@ def _parser():
                     "physics follow the host clock, a stall is a long tick under the held force, cut by "
                     "device.watchdog), openhaptics")
     sd.add_argument("--seed", type=int, default=None)
-    sd.add_argument("--duration", type=_duration, default=None, help="override the scenario's duration [s]")
+    sd.add_argument("--duration", type=_duration_arg(), default=None, help="override the scenario's duration [s]")
     sd.add_argument("--progress", action="store_true", help="write OUT/progress.json twice a second")
     sd.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     _realtime_args(sd)
@@ -358,15 +380,14 @@ def _parser():
                     help="output directory (required; with --dashboard default: a new runs/SCENARIO-TIME)")
     tp.add_argument("--seed", type=int, default=None)
     tp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    tp.add_argument("--partition", action="append", default=[], metavar="T0:T1",
+    tp.add_argument("--partition", action="append", default=[], type=_partition_arg(), metavar="T0:T1",
                     help="the relay drops everything between T0 and T1 [s] after the first datagram")
     tp.add_argument("--no-plot", action="store_true")
     tp.add_argument("--device", default="sim", choices=("sim", "simhw"),
                     help="the two sides' device backend (see pspm side --help)")
     _realtime_args(tp)
     _dashboard_args(tp)
-    sub.add_parser("relay", help="UDP relay applying a scenario's channel model (see `pspm relay --help`)",
-                   add_help=False)
+    _relay_parser(sub)
     b = sub.add_parser("bench", help="real-time factor of the simulation core, costs of the transport")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("--repeat", type=int, default=5, help="timed repetitions (best is reported)")
@@ -378,31 +399,67 @@ def _parser():
                    help="instead: the servo loops' period p99 and deadline misses of pspm teleop runs without and "
                    "with the live dashboard open (in headless Chromium when installed), alternating")
     b.add_argument("--realtime", action="store_true", help="with --dashboard: the sides with --realtime")
-    b.add_argument("--seconds", type=float, default=10.0, help="seconds of each --lateness or --dashboard run")
+    b.add_argument("--seconds", type=_duration_arg(), default=10.0,
+                   help="seconds of each --lateness or --dashboard run")
     b.add_argument("--pairs", type=int, default=2, help="--lateness (--dashboard) runs without and with --realtime "
                    "(the dashboard), alternating")
     b.add_argument("--sweep", action="store_true",
                    help="instead: a sweep of --runs runs of `contact` with random network draws, on Dask")
     b.add_argument("--runs", type=int, default=10000, help="runs of the --sweep bench")
-    b.add_argument("--duration", type=float, default=20.0, help="simulated seconds per run of the --sweep bench")
+    b.add_argument("--duration", type=_duration_arg(), default=20.0,
+                   help="simulated seconds per run of the --sweep bench")
     b.add_argument("--workers", type=int, default=None, help="local Dask workers of the --sweep bench (default: "
                    "the cores)")
-    sw = sub.add_parser("sweep", help="robustness maps: a scenario over many conditions, on Dask "
-                        "(`pspm sweep plot DIR` draws them)")
+    sweep = sub.add_parser("sweep", help="robustness maps: a scenario over many conditions, on Dask "
+                           "(`pspm sweep [run] SPEC --out DIR`; `pspm sweep plot DIR` draws them)")
+    ssub = sweep.add_subparsers(dest="sweep_cmd", required=True)
+    sw = ssub.add_parser("run", help="run a sweep (`pspm sweep SPEC ...` is short for `pspm sweep run SPEC ...`)")
     sw.add_argument("spec", help="sweep SPEC: a TOML path or a shipped name (delay-gain, zwidth)")
     sw.add_argument("--out", required=True, help="sweep directory (spec.json, rows/*.parquet)")
     sw.add_argument("--workers", type=int, default=None, help="local cluster processes (default: the cores)")
     sw.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="an existing Dask scheduler")
     sw.add_argument("--resume", action="store_true", help="run only the runs DIR does not hold yet")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _sweep_plot_parser(ssub)
     k = sub.add_parser("keygen", help="write a fresh random pre-shared key to a new file (mode 0600)")
     k.add_argument("file", help="the key file to create (never overwritten)")
     return p
 
 
-def _sweep_plot_parser():
-    p = argparse.ArgumentParser(prog="pspm sweep plot", description="Heatmaps of a sweep's rows over two axes, "
-                                "one panel per method (the mean over seeds and the other axes).")
+def _relay_parser(sub):
+    p = sub.add_parser("relay", help="UDP relay applying a scenario's channel model (delay, loss, duplication)",
+                       description="UDP relay applying a scenario's network model (delay, loss, duplication: the "
+                       "simulator's channel code) to real datagrams in both directions.")
+    p.add_argument("--config", required=True, metavar="SCENARIO",
+                   help="scenario name (see `pspm list`) or path to a TOML file")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+                   help="override a config key with a TOML value, e.g. network.loss=0.1")
+    p.add_argument("--seed", type=int, default=None, help="seed of the relay's randomness")
+    p.add_argument("--listen-master", required=True, type=_hostport_arg(True), metavar="HOST:PORT",
+                   help="address the master sends to")
+    p.add_argument("--listen-slave", required=True, type=_hostport_arg(True), metavar="HOST:PORT",
+                   help="address the slave sends to")
+    p.add_argument("--master", required=True, type=_hostport_arg(False), metavar="HOST:PORT",
+                   help="master's address (slave -> master datagrams go there)")
+    p.add_argument("--slave", required=True, type=_hostport_arg(False), metavar="HOST:PORT",
+                   help="slave's address (master -> slave datagrams go there)")
+    p.add_argument("--duration", type=_duration_arg(), default=None, metavar="S",
+                   help="stop after S seconds (default: until SIGINT/SIGTERM)")
+    p.add_argument("--partition", action="append", default=[], type=_partition_arg(), metavar="T0:T1",
+                   help="drop every datagram arriving between T0 and T1 s after start (repeatable)")
+    p.add_argument("--partition-from", choices=("start", "first"), default="start",
+                   help="count the partition windows from the relay's start or its first datagram")
+    p.add_argument("--stats", metavar="FILE", default=None, help="write the counts as JSON on exit")
+    p.add_argument("--control", metavar="PATH", default=None,
+                   help="a Unix datagram socket to bind for live changes of delay, loss and duplication (JSON "
+                   "commands; put it in a directory only you can reach)")
+    return p
+
+
+def _sweep_plot_parser(ssub):
+    p = ssub.add_parser("plot", help="draw a sweep directory's maps",
+                        description="Heatmaps of a sweep's rows over two axes, one panel per method (the mean over "
+                        "seeds and the other axes).")
     p.add_argument("dir", help="a sweep directory (pspm sweep ... --out DIR)")
     p.add_argument("--x", default=None, help="axis on x (default: the SPEC's [plot] x, or the first varied axis)")
     p.add_argument("--y", default=None, help="axis on y (default: the SPEC's [plot] y, or the second varied axis)")
@@ -416,47 +473,63 @@ def _sweep_plot_parser():
     return p
 
 
+#: exit code of a command whose output pipe was closed (``pspm list | head -1``): not an error
+_PIPE_CLOSED = 0
+
+
+def _argv(argv):
+    """``pspm sweep SPEC ...`` is short for ``pspm sweep run SPEC ...``."""
+    if argv[:1] == ["sweep"] and len(argv) > 1 and argv[1] not in ("run", "plot", "-h", "--help"):
+        return ["sweep", "run", *argv[1:]]
+    return argv
+
+
+def _quiet_stdout():
+    """After a broken pipe: stdout to /dev/null, so the interpreter's last flush does not fail too."""
+    try:
+        fd = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(fd, sys.stdout.fileno())
+        os.close(fd)
+    except (OSError, ValueError):
+        pass
+
+
 def main(argv=None):
     from pspm.scenarios import ConfigError
 
-    argv = sys.argv[1:] if argv is None else list(argv)
-    if argv[:1] == ["relay"]:
-        from pspm.runtime.relay import relay_main
-
-        return relay_main(argv[1:])
-    if argv[:2] == ["sweep", "plot"]:
-        a = _sweep_plot_parser().parse_args(argv[2:])
-        a.cmd = "sweep-plot"
-    else:
-        a = _parser().parse_args(argv)
-    cmds = {"list": _cmd_list, "run": _cmd_run, "compare": _cmd_compare, "reproduce": _cmd_reproduce,
-            "bench": _cmd_bench, "side": _cmd_side, "teleop": _cmd_teleop, "keygen": _cmd_keygen, "sweep": _cmd_sweep,
-            "sweep-plot": _cmd_sweep_plot}
+    argv = _argv(sys.argv[1:] if argv is None else list(argv))
     try:
-        return cmds[a.cmd](a)
+        a = _parser().parse_args(argv)
+    except SystemExit as exc:        # argparse printed the usage and a one-line error (or the help)
+        return exc.code if isinstance(exc.code, int) else 2
+    cmd = "sweep-plot" if a.cmd == "sweep" and a.sweep_cmd == "plot" else a.cmd
+    cmds = {"list": _cmd_list, "run": _cmd_run, "compare": _cmd_compare, "reproduce": _cmd_reproduce,
+            "bench": _cmd_bench, "side": _cmd_side, "relay": _cmd_relay, "teleop": _cmd_teleop, "keygen": _cmd_keygen,
+            "sweep": _cmd_sweep, "sweep-plot": _cmd_sweep_plot}
+    try:
+        code = cmds[cmd](a)
+        sys.stdout.flush()          # a closed pipe shows here, not in the interpreter's exit
+        return code
     except ConfigError as exc:
         print(f"pspm: error: {exc}", file=sys.stderr)
         return 2
     except ImportError as exc:       # an optional part (extra) or its native library is missing
-        from pspm.dashboard import DependencyNotInstalled as DashboardDependencyNotInstalled
-        from pspm.runtime.openhaptics import DependencyNotInstalled
+        from pspm.extras import MissingExtra
         from pspm.sim.mujoco_ve import MujocoNotInstalled
-        from pspm.sweep.store import DependencyNotInstalled as SweepDependencyNotInstalled
 
-        if not isinstance(exc, (DependencyNotInstalled, SweepDependencyNotInstalled, MujocoNotInstalled,
-                                DashboardDependencyNotInstalled)):
+        if not isinstance(exc, (MissingExtra, MujocoNotInstalled)):
             raise
         print(f"pspm: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:      # e.g. `pspm list | head -1`: before OSError, of which it is one
+        _quiet_stdout()
+        return _PIPE_CLOSED
     except OSError as exc:
         print(f"pspm: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("pspm: interrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:      # e.g. `pspm run ... | head`
-        sys.stderr.close()
-        return 0
 
 
 if __name__ == "__main__":

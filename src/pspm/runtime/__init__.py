@@ -11,7 +11,10 @@ backends (``sim``, ``simhw``; ``openhaptics`` as an optional extra) and their wa
 ``mujoco_side``: the slave as a MuJoCo VE at its varying rate (``pspm side slave`` with
 ``ve.engine = "mujoco"``).  ``packetlog``: each side's log of the packets it sent and received,
 and the pair's loss figures and packets.csv from them.  ``realtime``: SCHED_FIFO, mlockall and
-CPU pinning of a servo loop.  ``teleop``: starts slave, relay and master and merges their
-outputs.  May import every lower layer (core, dynamics, network, scenarios, sim.run and
-sim.output for parameters and the run contract, analysis); never plotting at import time.
+CPU pinning of a servo loop.  ``teleop``: the pair's directories merged into one ``Result``,
+and free ports.  The commands (``pspm side``, ``pspm teleop``, ``pspm relay``: processes,
+signals, the dashboard) are in ``pspm.apps``, above this package and ``pspm.dashboard``.
+May import: pspm.schema, pspm.extras, pspm.parse, pspm.core, pspm.dynamics, pspm.network,
+pspm.scenarios, pspm.sim (parameters and the run contract), pspm.analysis, pspm.plotting; never
+pspm.dashboard, pspm.apps or the CLI.
 """

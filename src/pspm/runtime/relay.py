@@ -26,25 +26,24 @@ Directions are named as in the simulator's results: ``"1->2"`` (index 0, master 
 ``"2->1"`` (index 1, slave -> master).  The index of a datagram in its direction (0, 1, ...) is
 its sequence number for the channel model (the row of a delay trace).
 
-May import numpy, pspm.network, pspm.scenarios and the header constants of pspm.runtime.wire.
+Its command (``pspm relay``) is ``pspm.apps.relay``.  May import numpy, pspm.parse, pspm.network,
+pspm.scenarios and the header constants of pspm.runtime.wire.
 """
-import argparse
 import heapq
 import itertools
 import json
 import math
 import os
 import selectors
-import signal
 import socket
-import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 
 from pspm.network.channel import draw_copies, load_delay_spec
+from pspm.parse import check_partitions  # noqa: F401 (also this module's API)
+from pspm.parse import hostport as parse_addr  # noqa: F401 (this module's name of it)
 from pspm.runtime.wire import DATA, MAGIC, VERSION
 
 DIRECTIONS = ("1->2", "2->1")
@@ -79,39 +78,6 @@ def format_addr(addr):
     """'HOST:PORT' (IPv6 hosts in brackets) of a (host, port, ...) socket address."""
     host, port = addr[0], addr[1]
     return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
-
-
-def parse_addr(text, *, allow_zero=False):
-    """'HOST:PORT' or '[IPv6]:PORT' -> (host, port); ValueError with a one-line message."""
-    host, sep, port = str(text).rpartition(":")
-    if not sep or not host:
-        raise ValueError(f"expected HOST:PORT (e.g. 127.0.0.1:9000), got {text!r}")
-    if host.startswith("[") and host.endswith("]"):
-        host = host[1:-1]
-    elif ":" in host:
-        raise ValueError(f"expected HOST:PORT with an IPv6 host in brackets ([::1]:9000), got {text!r}")
-    try:
-        p = int(port)
-    except ValueError:
-        raise ValueError(f"port of {text!r} must be an integer, got {port!r}") from None
-    lo = 0 if allow_zero else 1
-    if not lo <= p <= 65535:
-        raise ValueError(f"port of {text!r} must be in {lo}..65535, got {p}")
-    return host, p
-
-
-def check_partitions(partitions):
-    """Validate partition windows -> tuple of (t0, t1) floats [s], 0 <= t0 < t1."""
-    out = []
-    for i, w in enumerate(partitions or ()):
-        try:
-            t0, t1 = (float(v) for v in w)
-        except (TypeError, ValueError):
-            raise ValueError(f"partitions[{i}]: expected (t0, t1) in seconds, got {w!r}") from None
-        if not (math.isfinite(t0) and math.isfinite(t1) and 0 <= t0 < t1):
-            raise ValueError(f"partitions[{i}]: need finite 0 <= t0 < t1 [s], got ({t0:g}, {t1:g})")
-        out.append((t0, t1))
-    return tuple(out)
 
 
 def check_channel(cmd, current):
@@ -514,158 +480,3 @@ class Relay:
                 self._stats[d]["errors"] += 1
             heapq.heappop(q)
             self._bytes -= len(data)        # after counting: ``pending == 0`` means every count is final
-
-
-# -- command line ----------------------------------------------------------------------------
-def _addr_arg(allow_zero):
-    def parse(text):
-        try:
-            return parse_addr(text, allow_zero=allow_zero)
-        except ValueError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
-    parse.__name__ = "HOST:PORT"
-    return parse
-
-
-def _partition_arg(text):
-    t0, sep, t1 = text.partition(":")
-    try:
-        if not sep:
-            raise ValueError
-        return check_partitions([(float(t0), float(t1))])[0]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected T0:T1 in seconds with 0 <= T0 < T1, got {text!r}") \
-            from None
-
-
-def _duration_arg(text):
-    try:
-        v = float(text)
-    except ValueError:
-        v = float("nan")
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"expected a duration > 0 s, got {text!r}")
-    return v
-
-
-def _parser():
-    p = argparse.ArgumentParser(
-        prog="pspm relay",
-        description="UDP relay applying a scenario's network model (delay, loss, duplication: the "
-                    "simulator's channel code) to real datagrams in both directions.")
-    p.add_argument("--config", required=True, metavar="SCENARIO",
-                   help="scenario name (see `pspm list`) or path to a TOML file")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
-                   help="override a config key with a TOML value, e.g. network.loss=0.1")
-    p.add_argument("--seed", type=int, default=None, help="seed of the relay's randomness")
-    p.add_argument("--listen-master", required=True, type=_addr_arg(True), metavar="HOST:PORT",
-                   help="address the master sends to")
-    p.add_argument("--listen-slave", required=True, type=_addr_arg(True), metavar="HOST:PORT",
-                   help="address the slave sends to")
-    p.add_argument("--master", required=True, type=_addr_arg(False), metavar="HOST:PORT",
-                   help="master's address (slave -> master datagrams go there)")
-    p.add_argument("--slave", required=True, type=_addr_arg(False), metavar="HOST:PORT",
-                   help="slave's address (master -> slave datagrams go there)")
-    p.add_argument("--duration", type=_duration_arg, default=None, metavar="S",
-                   help="stop after S seconds (default: until SIGINT/SIGTERM)")
-    p.add_argument("--partition", action="append", default=[], type=_partition_arg, metavar="T0:T1",
-                   help="drop every datagram arriving between T0 and T1 s after start (repeatable)")
-    p.add_argument("--partition-from", choices=("start", "first"), default="start",
-                   help="count the partition windows from the relay's start or its first datagram")
-    p.add_argument("--stats", metavar="FILE", default=None, help="write the counts as JSON on exit")
-    p.add_argument("--control", metavar="PATH", default=None,
-                   help="a Unix datagram socket to bind for live changes of delay, loss and duplication (JSON "
-                   "commands; put it in a directory only you can reach)")
-    return p
-
-
-def _write_stats(path, doc):
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(doc, indent=2) + "\n")
-    os.replace(tmp, path)
-
-
-def _err(msg):
-    print(f"pspm relay: error: {msg}", file=sys.stderr)
-
-
-def relay_main(argv=None):
-    """``pspm relay ...``: run the relay until ``--duration`` or SIGINT/SIGTERM.
-
-    Returns
-    -------
-    int
-        0 after a clean stop (sockets closed, ``--stats`` written), 2 on bad input (arguments,
-        config, delay trace), 1 if an address cannot be bound or the stats file cannot be written.
-    """
-    try:
-        a = _parser().parse_args(argv)
-    except SystemExit as exc:           # argparse has printed usage and a one-line error
-        return exc.code if isinstance(exc.code, int) else 2
-    stop = threading.Event()
-    relays = []
-
-    def on_signal(signum, frame):
-        stop.set()
-        for r in relays:
-            r.stop()
-
-    old = {}
-    # installed before anything slow, so that an early SIGTERM still ends in a clean exit 0
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            old[sig] = signal.signal(sig, on_signal)
-    try:
-        return _relay_main(a, stop, relays)
-    finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
-
-
-def _relay_main(a, stop, relays):
-    from pspm.scenarios import ConfigError, resolve
-
-    if a.stats is not None and not Path(a.stats).resolve().parent.is_dir():
-        _err(f"--stats {a.stats!r}: directory {str(Path(a.stats).resolve().parent)!r} does not exist")
-        return 2
-    try:
-        cfg = resolve(a.config, a.overrides, seed=a.seed)
-        relay = Relay(cfg=cfg, listen_master=a.listen_master, listen_slave=a.listen_slave,
-                      master_addr=a.master, slave_addr=a.slave, partitions=a.partition,
-                      partition_from=a.partition_from, control=a.control)
-    except (ConfigError, ValueError) as exc:        # ValueError: a delay trace that does not parse
-        _err(exc)
-        return 2
-    except OSError as exc:
-        _err(exc.strerror or exc)
-        return 1
-    with relay:
-        relays.append(relay)
-        net, d = cfg["network"], cfg["network"]["delay"]
-        doc = {"scenario": cfg["name"], "seed": cfg["seed"],
-               "listen_master": format_addr(relay.listen_master_addr),
-               "listen_slave": format_addr(relay.listen_slave_addr),
-               "master": format_addr(a.master), "slave": format_addr(a.slave),
-               "partitions": [list(w) for w in relay.partitions]}
-        delay = (f"trace {d['file']}" if d["kind"] == "trace"
-                 else f"{d['kind']} {1e3 * d['min']:g}..{1e3 * d['max']:g} ms")
-        print(f"pspm relay: master -> {doc['listen_master']} -> slave {doc['slave']}; "
-              f"slave -> {doc['listen_slave']} -> master {doc['master']}; "
-              f"{cfg['name']}: delay {delay}, loss {net['loss']:g}, duplicate {net['duplicate']:g}",
-              file=sys.stderr, flush=True)
-        t_start = time.monotonic()
-        relay.run(duration=a.duration, stop_event=stop)
-        doc.update(elapsed=time.monotonic() - t_start, pending=relay.pending, stats=relay.stats(),
-                   control=relay.control_stats, channel=relay.channel(),
-                   channel_changes=[{"t": t, **ch} for t, ch in relay.channel_changes])
-    if a.stats is not None:
-        try:
-            _write_stats(a.stats, doc)
-        except OSError as exc:
-            _err(f"--stats {a.stats!r}: {exc.strerror or exc}")
-            return 1
-    return 0
-
-if __name__ == "__main__":
-    sys.exit(relay_main())
