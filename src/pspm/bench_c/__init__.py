@@ -2,6 +2,7 @@
 compiled core against: compiled with the machine's C compiler when there is one.
 
 Nothing in pspm runs it but the benchmark; it is not a second implementation of the algorithm.
+May import nothing of pspm.
 """
 import os
 import shutil

@@ -1,7 +1,9 @@
 """Figures, in the style of the paper's: the only module that imports matplotlib (lazily, with
 the Agg backend, so runs work headless).  ``figures``: a run's positions, forces, energies.
-``sweep``: a sweep's robustness maps (heatmaps per method).  ``compare``: the coupling methods of
-``pspm compare`` overlaid."""
+``sweep``: a sweep's robustness maps (heatmaps per method, from ``pspm.sweep.maps``' data).
+``compare``: the coupling methods of ``pspm compare`` overlaid.  May import: numpy, matplotlib
+(lazily) and the data of every layer below it (results, maps); never the runtime or the CLI.
+"""
 from pspm.plotting.compare import plot_compare
 from pspm.plotting.figures import plot_energies, plot_forces, plot_positions, plot_run
 from pspm.plotting.sweep import plot_maps, plot_sweep

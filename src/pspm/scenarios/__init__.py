@@ -1,6 +1,7 @@
 """Scenarios: the TOML files shipped with pspm and the config loader/validator.
 
-May import: pspm.core, pspm.dynamics, pspm.network (for the registries of names).
+May import: pspm.schema, pspm.core, pspm.dynamics, pspm.network (for the registries of names),
+pspm.coupling (the methods' registry: their config tables and checks).
 """
 from pspm.scenarios.config import (
     SCHEMA,

@@ -6,9 +6,10 @@ records -> ``Result`` (``measure``: the same run without logs, folded into the r
 sweep by ``online``).  ``output``: the run directory contract (summary.json, servo.csv,
 events.csv, packets.csv).  ``device``: the haptic device's ticks in compiled chunks;
 ``mujoco_ve``: the driver of a MuJoCo scene as the VE of Sec. IV (between VE updates the device's
-chunks, at each update MuJoCo in Python; ``mujoco`` imported lazily).  May import pspm.core,
-pspm.coupling, pspm.dynamics, pspm.network, pspm.haptics, pspm.scenarios, pspm.analysis (never
-plotting or the CLI).
+chunks, at each update MuJoCo in Python; ``mujoco`` imported lazily).  ``result``: what a run
+returns (``Result``, ``packet_table``), apart from the drivers so none imports another.
+May import: pspm.schema, pspm.extras, pspm.core, pspm.dynamics, pspm.network, pspm.haptics,
+pspm.coupling, pspm.scenarios (never analysis, plotting, the runtime or the CLI).
 """
 from pspm.sim.run import Folded, Result, measure, simulate
 
