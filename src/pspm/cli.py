@@ -340,8 +340,9 @@ def _parser():
     c = sub.add_parser("compare", help="one scenario with several coupling methods on identical traces: "
                        "DIR/METHOD/, compare.csv, compare.md, compare.png")
     c.add_argument("scenario", help="scenario name (see `pspm list`) or path to a TOML file (teleoperation)")
-    c.add_argument("--methods", default="pspm,pd,tdpa,wave,tank",
-                   help="comma-separated coupling methods (pspm, pd, tdpa, wave, tank; default all)")
+    c.add_argument("--methods", default=None,
+                   help="comma-separated coupling methods (those of pspm.coupling.METHODS, e.g. pspm,pd,tdpa; "
+                   "default all)")
     c.add_argument("--out", required=True, help="output directory")
     c.add_argument("--seed", type=int, default=None, help="seed of the network's randomness (every method)")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

@@ -11,14 +11,19 @@ compare`` and the comparison section of ``pspm reproduce``; may import every lay
 import time
 from pathlib import Path
 
-DEFAULT_METHODS = ("pspm", "pd", "tdpa", "wave", "tank")
+from pspm.coupling import METHODS
+
+#: every method of the registry, in its order
+DEFAULT_METHODS = tuple(METHODS)
 
 
 def parse_methods(text):
-    """'pspm,pd,...' -> tuple of method names (validated: known, no repeats, at least one)."""
-    from pspm.coupling import METHODS
+    """'pspm,pd,...' -> tuple of method names (validated: known, no repeats, at least one); None:
+    ``DEFAULT_METHODS``."""
     from pspm.scenarios import ConfigError
 
+    if text is None:
+        return DEFAULT_METHODS
     names = tuple(m.strip() for m in str(text).split(",") if m.strip())
     if not names:
         raise ConfigError("--methods: expected a comma-separated list, e.g. pspm,pd,tdpa,wave,tank")
@@ -41,9 +46,8 @@ def resolve_methods(scenario, methods, overrides=(), seed=None):
     """{method: resolved config}: the scenario with the overrides, each method's own table keys
     routed to it alone (a key of a method not compared is an error) and the method's own
     settings (``pd``: pspm.enabled = false) last."""
-    from pspm.coupling import METHODS
+    from pspm.coupling import METHOD_TABLES
     from pspm.scenarios import ConfigError, resolve
-    from pspm.scenarios.config import METHOD_TABLES
 
     owner = {}
     for item in overrides:
