@@ -413,7 +413,7 @@ def _parser():
                    "the cores)")
     sweep = sub.add_parser("sweep", help="robustness maps: a scenario over many conditions, on Dask "
                            "(`pspm sweep [run] SPEC --out DIR`; `pspm sweep plot DIR` draws them)")
-    ssub = sweep.add_subparsers(dest="sweep_cmd", required=True)
+    ssub = sweep.add_subparsers(dest="sweep_cmd", required=True, metavar="{run,plot}")
     sw = ssub.add_parser("run", help="run a sweep (`pspm sweep SPEC ...` is short for `pspm sweep run SPEC ...`)")
     sw.add_argument("spec", help="sweep SPEC: a TOML path or a shipped name (delay-gain, zwidth)")
     sw.add_argument("--out", required=True, help="sweep directory (spec.json, rows/*.parquet)")
