@@ -462,7 +462,7 @@ def test_keygen_cli(tmp_path):
 
 
 def test_teleop_does_not_hand_the_key_to_the_relay(tmp_path, monkeypatch):
-    import pspm.runtime.teleop as tp
+    import pspm.apps.teleop as tp
 
     envs = {}
     real = subprocess.Popen
