@@ -5,6 +5,6 @@ written in a ``finally``), ``teleop`` (``pspm teleop``: slave, relay and master 
 loopback, their directories merged), ``relay`` (``pspm relay``).  Each takes the parsed arguments
 of ``pspm.cli``'s one parser tree.  The runtime's classes (``Side``, ``Relay``) know nothing of
 the dashboard; here the two are wired together.
-May import every layer below the CLI: pspm.runtime, pspm.dashboard, pspm.analysis,
-pspm.plotting, pspm.scenarios, pspm.sim, pspm.parse, and pspm.runner.
+May import every layer below the CLI (pspm.runtime, pspm.dashboard, pspm.analysis, pspm.plotting,
+pspm.scenarios, pspm.sim, pspm.parse); never pspm.cli.
 """
