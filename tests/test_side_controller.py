@@ -25,12 +25,13 @@ from pspm.core import side as ctl
 from pspm.core.pspm import DMIN_RANGE, DMIN_SAMPLES
 from pspm.core.sampled import force_change_bound
 from pspm.coupling import pspm as m_pspm
+from pspm.coupling.pspm import side_params
 from pspm.network.channel import ACCEPT, DUPLICATE, classify
 from pspm.runtime import wire
 from pspm.runtime.session import Transport
 from pspm.runtime.side import Side
 from pspm.scenarios import resolve
-from pspm.sim.model import build, side_params
+from pspm.sim.model import build
 
 TS = 2.0 ** -10                    # servo period [s] (1024 Hz)
 PERIOD = 5 * TS                    # network period [s]

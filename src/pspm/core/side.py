@@ -25,7 +25,7 @@ real-time ``runtime.side.Side`` and the MuJoCo VE (``sim.mujoco_ve``, ``runtime.
 packets and tick lengths.  Pure: no clock, no socket, no file.
 
 Parameters and state are two records: ``SideParams`` (built from a resolved config by
-``pspm.sim.model.side_params``, the one place that does so) and ``SideState`` (arrays, mutated in
+``pspm.coupling.pspm.side_params``, the one place that does so) and ``SideState`` (arrays, mutated in
 place; scalars in ``sc`` indexed by ``S_*``, vectors in ``vec`` by ``V_*``, counters in ``fl``
 by ``F_*``, the event log ``evf`` (m, N_EVF) by ``EV_*`` and ``evx`` (m, 4, n) by ``EVX_*``).
 ``EVENT_COLUMNS`` and ``EVENT_AXES`` name the one event-row schema, used by every driver and by

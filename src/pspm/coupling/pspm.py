@@ -16,7 +16,10 @@ from collections import namedtuple
 import numpy as np
 
 from pspm.core import side
+from pspm.core.pspm import DMIN_RANGE, DMIN_SAMPLES
+from pspm.core.sampled import SAMPLING_HELD, SAMPLINGS
 from pspm.core.side import (
+    DMIN_EXACT,
     S_D_SUM,
     S_DEBT,
     S_DEBT_MAX,
@@ -28,8 +31,9 @@ from pspm.core.side import (
     SideState,
 )
 from pspm.coupling._util import copy, hook, rare
+from pspm.network.iir import iir_alpha
 
-#: The two sides' ``core.side.SideParams`` (``sim.model.side_params``), stacked: per side (2, n)
+#: The two sides' ``core.side.SideParams`` (``side_params``), stacked: per side (2, n)
 #: arrays K, B, enc and (2,) arrays of the per-side fields; ``enabled`` (``pd``: False), ``echo``
 #: and ``period_ticks`` are the same for both.  ``side_of(P, s)`` gives side s's record.  (A
 #: tuple of the two records indexed by s would be simpler, but numba copies both records at each
@@ -43,10 +47,37 @@ Params = namedtuple("Params", ["enabled", "echo", "period_ticks", "K", "B", "enc
 State = namedtuple("State", ["sc", "vec", "fl", "evf", "evx", "sent_x", "sent_dE"])
 
 
+def _axes(v, n):
+    return np.broadcast_to(np.asarray(v, float), (n,)).copy()
+
+
+def side_params(cfg, s, *, enabled=None):
+    """The side controller's parameters (``core.side.SideParams``) of side ``s`` (0: master or
+    device, 1: slave or VE) of a resolved config: the one place that turns a config into them,
+    for every driver (the simulator's coupling, the haptic device, the real-time side, the MuJoCo
+    VE).  ``enabled``: PSPM on or off instead of ``pspm.enabled`` (the runtime's live switch).
+
+    In haptic mode side 1 is the VE: an event at every update once a packet came (``every``), its
+    dissipation known exactly (``DMIN_EXACT``, held sampling), no IIR (the config refuses it).
+    """
+    n = cfg["dof"]
+    sc = cfg[("master", "slave")[s]]
+    p = cfg["pspm"]
+    Ts = 1.0 / cfg["servo_rate"]
+    ve = cfg["mode"] == "haptic" and s == 1
+    enc = np.zeros(n) if ve else _axes(sc["encoder"], n)
+    return SideParams(
+        K=_axes(sc["K"], n), B=_axes(sc["B"], n), enc=enc, has_enc=bool(np.any(enc > 0.0)), E0=float(sc["E0"]),
+        Ebar=float(sc["Ebar"]), enabled=bool(p["enabled"] if enabled is None else enabled), echo=bool(p["echo"]),
+        iir=bool(p["iir"]) and cfg["mode"] != "haptic",
+        alpha=float(iir_alpha(p["iir_cutoff"], cfg["network"]["period"])),
+        period_ticks=int(round(cfg["network"]["period"] / Ts)),
+        dmin_mode=DMIN_EXACT if ve else (DMIN_SAMPLES if p["dmin"] == "samples" else DMIN_RANGE),
+        sampling=SAMPLING_HELD if ve else int(SAMPLINGS[p["sampling"]]), every=ve)
+
+
 def params(cfg, md):
     """``Params`` of a resolved config (``pd``: ``pspm.enabled`` False)."""
-    from pspm.sim.model import side_params
-
     a, b = side_params(cfg, 0), side_params(cfg, 1)
     assert a.enabled == b.enabled and a.echo == b.echo and a.period_ticks == b.period_ticks
     two = lambda f, dt=float: np.array([getattr(a, f), getattr(b, f)], dt)
@@ -184,3 +215,22 @@ def results(P, S, log):
     """Per-side event logs (dicts of arrays, see ``pspm.sim.run.Result.events``)."""
     return [side.event_log(SideState(S.sc[s], S.vec[s], S.fl[s] if log else np.zeros_like(S.fl[s]), S.evf[s],
                                      S.evx[s])) for s in range(2)]
+
+
+# -- the registration of pspm and pd (``pspm.coupling.registry``) --------------------------------
+from pspm.coupling.registry import Method, MethodResults  # noqa: E402 (appended: the body above is the side's)
+
+
+def method_results(md, P, S, t, log):
+    """The ``results`` adapter of the registry: events, packets' dE, dissipation sums and
+    accounting (the final debt in column 3) of a run's state; no method log."""
+    sent_dE, evsum, acct = totals(P, S)
+    return MethodResults(results(P, S, log), sent_dE, evsum, acct, None)
+
+
+DECLARED = (
+    Method("pspm", "PSPM, Algorithm 1 (all pspm.* options): set-positions modulated by energy reservoirs", "pspm",
+           results=method_results, haptic=True, overrides=(("pspm.enabled", True),)),
+    Method("pd", "plain delayed spring-damper coupling (2) on the raw set-positions", "pspm",
+           results=method_results, haptic=True, overrides=(("pspm.enabled", False),)),
+)

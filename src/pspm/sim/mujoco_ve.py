@@ -53,14 +53,17 @@ import numpy as np
 from pspm.core import side
 from pspm.core.sampled import held_dissipation
 from pspm.dynamics.sensor import velocity_alpha
+from pspm.extras import MissingExtra
 from pspm.scenarios.config import ConfigError
 from pspm.sim import device as dev
 
 AXIS = {"x": 0, "y": 1, "z": 2}
 
 
-class MujocoNotInstalled(ImportError):
+class MujocoNotInstalled(MissingExtra):
     """The ``mujoco`` package (the ``mujoco`` extra) is not installed."""
+
+    extra = "mujoco"
 
 
 def import_mujoco():
@@ -258,7 +261,8 @@ def world_step(mujoco, scene, ybar, K2, B2, T, x, v):
 
 def simulate(cfg):
     """Simulate a haptic config with a MuJoCo VE; returns a ``pspm.sim.run.Result``."""
-    from pspm.sim.run import Result, axes, model_params, packet_table, phase_arrays, schedules, ve_intervals
+    from pspm.sim.model import axes, model_params, phase_arrays, schedules, ve_intervals
+    from pspm.sim.result import Result, packet_table
 
     mujoco = import_mujoco()
     if cfg["ve"]["T_kind"] == "measured":
@@ -273,7 +277,7 @@ def simulate(cfg):
     ve_t, ve_T = ve_intervals(cfg)
     nK = len(ve_t)
     sch = schedules(cfg, n_ticks, Ts, ve_t)
-    from pspm.sim.model import side_params
+    from pspm.coupling.pspm import side_params
 
     dv = cfg["master"]
     model, mp = model_params(dv, n)
