@@ -41,6 +41,7 @@ import sys
 import tempfile
 import time
 
+from pspm.extras import MissingExtra
 from pspm.runtime.dashlink import DASH_SOCK
 from pspm.scenarios.config import ConfigError
 
@@ -57,8 +58,11 @@ FIELD_TYPES = {("state", "state"): "string", ("state", "enabled"): "boolean", ("
                ("packets_sent", "seq"): "integer"}
 
 
-class DependencyNotInstalled(ConfigError, ImportError):
-    """foxglove-sdk is not installed (one line, exit 2 from the command line)."""
+class DependencyNotInstalled(MissingExtra):
+    """foxglove-sdk is not installed (``pspm.extras.MissingExtra``: one line, exit 2 from the command
+    line)."""
+
+    extra = "foxglove"
 
 
 def require():

@@ -57,6 +57,7 @@ import math
 import re
 from pathlib import Path
 
+from pspm.extras import MissingExtra
 from pspm.scenarios.config import ConfigError
 
 __all__ = ["DependencyNotInstalled", "export_mcap", "read_table", "row_time_column", "channels_of"]
@@ -73,8 +74,11 @@ TABLE_SIDE = {"ve": 2}
 _SIDE_COL = re.compile(r"^[A-Za-z]+?([12])(_\d+)?$")
 
 
-class DependencyNotInstalled(ConfigError, ImportError):
-    """The ``mcap`` extra is not installed (one line, exit 2 from the command line)."""
+class DependencyNotInstalled(MissingExtra):
+    """The ``mcap`` extra is not installed (``pspm.extras.MissingExtra``: one line, exit 2 from the
+    command line)."""
+
+    extra = "mcap"
 
 
 def _mcap():

@@ -43,7 +43,8 @@ runtime's device interface (``simulated``, ``dof``, ``start``, ``read``, ``comma
 forcedimension-core is imported lazily (at construction).  It loads the SDK's native library
 (``libdrd.so``, which holds the dhd API) at import, from ``$FDSDK/lib/release/lin-ARCH-gcc/``,
 ``~/.local/lib`` or ``/usr/local/lib``; a missing package or library raises
-:class:`DependencyNotInstalled` (a ``ConfigError``: one line, exit 2 from the command line).
+:class:`DependencyNotInstalled` (a ``pspm.extras.MissingExtra``: one line, exit 2 from the command
+line).
 """
 from __future__ import annotations
 
@@ -57,7 +58,7 @@ import time
 
 import numpy as np
 
-from pspm.scenarios.config import ConfigError
+from pspm.extras import MissingExtra
 
 __all__ = ["DependencyNotInstalled", "ForceDimensionDevice", "ForceDimensionError", "load_forcedimension",
            "probe"]
@@ -72,8 +73,11 @@ _MOTOR_SATURATED = 2              # forcedimension_core.constants.MOTOR_SATURATE
 _TIMEOUT = 7                      # forcedimension_core.constants.ErrorNum.TIMEOUT
 
 
-class DependencyNotInstalled(ConfigError, ImportError):
-    """forcedimension-core or the Force Dimension SDK's native library is not available."""
+class DependencyNotInstalled(MissingExtra):
+    """forcedimension-core or the Force Dimension SDK's native library is not available
+    (``pspm.extras.MissingExtra``: one line, exit 2 from the command line)."""
+
+    extra = "forcedimension"
 
 
 class ForceDimensionError(OSError):
