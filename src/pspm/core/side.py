@@ -94,20 +94,27 @@ EVENT_AXES = ("x", "y", "ybar_prev", "ybar")
 EVX_X, EVX_Y, EVX_YBP, EVX_YB = range(4)
 
 
-@njit(cache=True)
-def new_state(p, x0, max_ev):
-    """A fresh ``SideState`` at position ``x0`` (n,) [m], with room for ``max_ev`` event rows
-    (at least 1); E(0) = E0 with PSPM on, 0 with it off (Algorithm 1, line 1)."""
-    n = x0.shape[0]
-    sc = np.zeros(N_S)
+@njit(cache=True, error_model="numpy")
+def init_state(p, sc, vec, x0):
+    """Fill a side's scalars ``sc`` (N_S,) and vectors ``vec`` (N_V, n) with its state at
+    position ``x0`` (n,) [m]: E(0) = E0 with PSPM on, 0 with it off (Algorithm 1, line 1), every
+    set-position at x0, nothing pending."""
+    for j in range(sc.shape[0]):
+        sc[j] = 0.0
     sc[S_E] = p.E0 if p.enabled else 0.0
-    vec = np.zeros((N_V, n))
     for j in range(N_V):
-        for i in range(n):
-            vec[j, i] = x0[i]
-    for i in range(n):
-        vec[V_YNEW, i] = 0.0
-    m = max_ev if max_ev > 1 else 1
+        for i in range(x0.shape[0]):
+            vec[j, i] = 0.0 if j == V_YNEW else x0[i]
+
+
+def new_state(p, x0, max_ev):
+    """A fresh ``SideState`` at position ``x0`` (n,) [m] (``init_state``), with room for
+    ``max_ev`` event rows (at least 1)."""
+    x0 = np.asarray(x0, float)
+    n = x0.shape[0]
+    sc, vec = np.zeros(N_S), np.zeros((N_V, n))
+    init_state(p, sc, vec, x0)
+    m = max(int(max_ev), 1)
     return SideState(sc, vec, np.zeros(N_F, np.int64), np.zeros((m, N_EVF)), np.zeros((m, 4, n)))
 
 

@@ -102,11 +102,10 @@ def make_state(md, P, n_sent, log):
     # at most an event per tick on a device, per VE update on the proxy (updates may be faster)
     max_ev = max(md.n_ticks, nK) if log else 1
     m = n_sent.max() + 1
-    a = side.new_state(side_of(P, 0), md.x0[0], max_ev)
-    b = side.new_state(side_of(P, 1), md.x0[1], max_ev)
     sc = np.zeros((2, side.N_S)); vec = np.zeros((2, side.N_V, n)); fl = np.zeros((2, side.N_F), np.int64)
-    evf = np.zeros((2, a.evf.shape[0], side.N_EVF)); evx = np.zeros((2, a.evf.shape[0], 4, n))
-    sc[0] = a.sc; sc[1] = b.sc; vec[0] = a.vec; vec[1] = b.vec
+    evf = np.zeros((2, max_ev if max_ev > 1 else 1, side.N_EVF)); evx = np.zeros((2, evf.shape[1], 4, n))
+    for s in range(2):
+        side.init_state(side_of(P, s), sc[s], vec[s], md.x0[s])
     return State(sc=sc, vec=vec, fl=fl, evf=evf, evx=evx, sent_x=np.zeros((2, m, n)), sent_dE=np.zeros((2, m)))
 
 

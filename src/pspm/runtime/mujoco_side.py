@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from pspm.core import side as ctl
-from pspm.runtime.side import RECV_BUDGET, SPIN, Side
+from pspm.runtime.side import RECV_BUDGET, Side
 from pspm.sim.mujoco_ve import import_mujoco, load_scene, proxy_state, world_energy, world_step
 from pspm.sim.output import VE_AXES, VE_WORLD, axis_names, write_csv
 from pspm.sim.run import ve_intervals
@@ -102,16 +102,7 @@ class MujocoVESide(Side):
         t_rel, k, last_wall, next_progress = 0.0, 0, None, t0
         while t_rel <= duration + 1e-12 and not (self.stop and k > 0) and k < len(T_draw):
             t = t0 + t_rel
-            now = self.clock()
-            if now < t:
-                if t - now > SPIN:
-                    self.sleep(t - now - SPIN)
-                while self.clock() < t:
-                    pass
-                now = self.clock()
-            self.lateness.append(max(now - t, 0.0))
-            if last_wall is not None:
-                self.periods.append(now - last_wall)
+            now = self._wait_until(t, last_wall)
             if now - t > T_draw[k]:
                 self.misses += 1
             # a late update runs now and the next one is due T_k after it

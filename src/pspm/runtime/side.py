@@ -264,6 +264,21 @@ class Side:
         if st.fl[ctl.F_NEV] == len(st.evf):
             self._grow_events()
 
+    def _wait_until(self, t, last_wall):
+        """Sleep, then spin for the last fraction, until the deadline ``t`` [s] on the host clock;
+        book the tick's lateness and the period since ``last_wall``; returns the time now [s]."""
+        now = self.clock()
+        if now < t:
+            if t - now > SPIN:
+                self.sleep(t - now - SPIN)
+            while self.clock() < t:
+                pass
+            now = self.clock()
+        self.lateness.append(max(now - t, 0.0))
+        if last_wall is not None:
+            self.periods.append(now - last_wall)
+        return now
+
     def __enter__(self):
         return self
 
@@ -485,16 +500,7 @@ class Side:
         truth = getattr(dev, "truth", None)
         while it < n_ticks and not (self.stop and it > 0):    # tick 0 always: x(0) is in the logs
             t = t0 + it * Ts
-            now = self.clock()
-            if now < t:                          # sleep, then spin for the last fraction
-                if t - now > SPIN:
-                    self.sleep(t - now - SPIN)
-                while self.clock() < t:
-                    pass
-                now = self.clock()
-            self.lateness.append(max(now - t, 0.0))
-            if last_wall is not None:
-                self.periods.append(now - last_wall)
+            now = self._wait_until(t, last_wall)
             last_wall = now
             if now - t > Ts:
                 self.misses += 1
