@@ -443,3 +443,30 @@ def test_the_realtime_mujoco_ve_keeps_its_reservoir_through_pspm_off_and_on(monk
     off = (ev["t"] > t[8]) & (ev["t"] <= t[16])
     assert off.sum() >= 4 and np.all(ev["E_prev"][off] == seen["off"])
     assert ev["E_prev"][np.argmax(ev["t"] > t[16])] == seen["off"]
+
+
+def test_a_full_event_log_is_counted_by_the_core_and_grown_by_the_side():
+    cfg = cfg_of()
+    p = side_params(cfg, 1)
+    stt = ctl.new_state(p, np.array([0.0]), 2)
+    for k in range(3):
+        stt.vec[ctl.V_YNEW, 0] = 0.001 * k
+        ctl.run_event(p, stt, 0.01 * (k + 1), np.array([0.0]), True)
+    assert stt.fl[ctl.F_NEV] == 2 and stt.fl[ctl.F_NOLOG] == 1           # no row lost silently
+    assert stt.vec[ctl.V_YBAR, 0] == pytest.approx(0.002)                 # the event still ran
+    # the real-time side grows its log before it is full: every event has its row
+    n_ticks = 300
+    xs, vs, ds, ys, dEs, arrivals = script(n_ticks, seed=2)
+    import pspm.runtime.side as rs
+
+    orig = ctl.new_state
+    small = lambda p_, x0, m: orig(p_, x0, min(m, 4))
+    try:
+        rs.ctl.new_state = small
+        s = runtime_side(cfg_of("pspm.iir=true"), xs, vs, ds, ys, dEs, arrivals)
+    finally:
+        rs.ctl.new_state = orig
+    ev = ctl.event_log(s.st)
+    assert len(ev["t"]) > 40 and s.st.fl[ctl.F_NOLOG] == 0
+    np.testing.assert_array_equal(ev["k"], np.arange(1, len(ev["t"]) + 1))
+    assert np.all(np.diff(ev["t"]) > 0)
