@@ -59,6 +59,7 @@ import time
 import numpy as np
 
 from pspm.extras import MissingExtra
+from pspm.runtime.openhaptics import hand_to_servo_thread, limit_force
 
 __all__ = ["DependencyNotInstalled", "ForceDimensionDevice", "ForceDimensionError", "load_forcedimension",
            "probe"]
@@ -277,27 +278,10 @@ class ForceDimensionDevice:
 
     def command(self, tau):
         """Render a force [N], shape (dof,), until the next command (see the module docstring)."""
-        tau = np.asarray(tau, dtype=float).reshape(-1)
-        if tau.shape != (self.dof,):
-            raise ValueError(f"command needs {self.dof} force component(s), got shape {tau.shape}")
-        f = np.zeros(3)
-        f[: self.dof] = tau
-        norm = float(np.sqrt(f @ f))
-        if not math.isfinite(norm):
-            f[:], saturated = 0.0, True
+        f, saturated, finite = limit_force(tau, self.dof, self.max_force)
+        if not finite:
             self.refused += 1
-        elif norm > self.max_force:
-            f *= self.max_force / norm
-            saturated = True
-        else:
-            saturated = False
-        with self._lock:
-            if not self._stopping:
-                self._cmd = (float(f[0]), float(f[1]), float(f[2]))
-                self._t_cmd = time.monotonic()
-                self._cutting = False
-        self.saturated = saturated
-        self._applied = f[: self.dof].copy()
+        hand_to_servo_thread(self, f, saturated)
 
     @property
     def applied(self):

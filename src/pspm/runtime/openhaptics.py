@@ -90,6 +90,37 @@ _REQUIRED = {
 }
 
 
+
+def limit_force(tau, dof, max_force):
+    """A command ``tau`` [N], shape (dof,), as the 3-axis force a device renders: scaled down
+    (direction kept) to ``max_force`` [N], zero if not finite.  Returns (f (3,) [N], saturated,
+    finite); a wrong shape is a ``ValueError``.  (The OpenHaptics and Force Dimension backends.)"""
+    tau = np.asarray(tau, dtype=float).reshape(-1)
+    if tau.shape != (dof,):
+        raise ValueError(f"command needs {dof} force component(s), got shape {tau.shape}")
+    f = np.zeros(3)
+    f[:dof] = tau
+    norm = float(np.sqrt(f @ f))
+    if not math.isfinite(norm):
+        f[:] = 0.0
+        return f, True, False
+    if norm > max_force:
+        f *= max_force / norm
+        return f, True, True
+    return f, False, True
+
+
+def hand_to_servo_thread(dev, f, saturated):
+    """Give the force ``f`` (3,) [N] to a backend's servo thread (under its lock, unless it is
+    stopping), restart its watchdog's clock, and record what is applied."""
+    with dev._lock:
+        if not dev._stopping:
+            dev._cmd = (float(f[0]), float(f[1]), float(f[2]))
+            dev._t_cmd = time.monotonic()
+            dev._cutting = False
+    dev.saturated = saturated
+    dev._applied = f[: dev.dof].copy()
+
 class DependencyNotInstalled(MissingExtra):
     """pyOpenHaptics or the OpenHaptics native library (libHD) is not available (``pspm.extras.MissingExtra``
     under its old name)."""
@@ -331,26 +362,8 @@ class OpenHapticsDevice:
         tau : array_like, shape (dof,)
             Force [N]; scaled down (direction kept) to ``max_force``, zero if non-finite.
         """
-        tau = np.asarray(tau, dtype=float).reshape(-1)
-        if tau.shape != (self.dof,):
-            raise ValueError(f"command needs {self.dof} force component(s), got shape {tau.shape}")
-        f = np.zeros(3)
-        f[: self.dof] = tau
-        norm = float(np.sqrt(f @ f))
-        if not math.isfinite(norm):
-            f[:], saturated = 0.0, True
-        elif norm > self.max_force:
-            f *= self.max_force / norm
-            saturated = True
-        else:
-            saturated = False
-        with self._lock:
-            if not self._stopping:
-                self._cmd = (float(f[0]), float(f[1]), float(f[2]))
-                self._t_cmd = time.monotonic()
-                self._cutting = False
-        self.saturated = saturated
-        self._applied = f[: self.dof].copy()
+        f, saturated, _ = limit_force(tau, self.dof, self.max_force)
+        hand_to_servo_thread(self, f, saturated)
 
     @property
     def applied(self):
