@@ -59,7 +59,7 @@ import time
 import numpy as np
 
 from pspm.extras import MissingExtra
-from pspm.runtime.openhaptics import hand_to_servo_thread, limit_force
+from pspm.runtime.servo_device import ServoThreadDevice
 
 __all__ = ["DependencyNotInstalled", "ForceDimensionDevice", "ForceDimensionError", "load_forcedimension",
            "probe"]
@@ -118,7 +118,7 @@ def probe():
     return True, f"the SDK loads and sees {n} device(s)"
 
 
-class ForceDimensionDevice:
+class ForceDimensionDevice(ServoThreadDevice):
     """A Force Dimension device as a runtime device (see the module docstring).
 
     Parameters
@@ -153,6 +153,9 @@ class ForceDimensionDevice:
 
     simulated = False
 
+    _Error = ForceDimensionError
+    _name = "ForceDimensionDevice"
+
     def __init__(self, dof=1, *, max_force, device_id=None, watchdog=0.0, rate=1000.0):
         if dof not in (1, 3):
             raise ValueError(f"dof must be 1 or 3 (a Force Dimension device renders 3 Cartesian axes), not {dof!r}")
@@ -185,30 +188,11 @@ class ForceDimensionDevice:
         self._state = "new"
         self._saved_switch_interval = None
 
-    def __enter__(self):
-        self.start()
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-        return False
-
     def _sdk_error(self):
         try:
             return self._dhd.errorGetLastStr()
         except Exception:  # noqa: BLE001 -- a message only
             return "unknown error"
-
-    def start(self):
-        if self._state != "new":
-            raise RuntimeError(f"ForceDimensionDevice already {self._state}; make a new one")
-        self._state = "started"
-        try:
-            self._open()
-        except BaseException:
-            self._state = "closed"
-            self._shutdown()
-            raise
 
     def _open(self):
         dhd = self._dhd
@@ -235,14 +219,6 @@ class ForceDimensionDevice:
         if self.fault:
             raise ForceDimensionError(self.fault)
 
-    def close(self):
-        if self._state == "closed":
-            return
-        was = self._state == "started"
-        self._state = "closed"
-        if was:
-            self._shutdown()
-
     def _shutdown(self):
         """Zero force, stop the thread, disable forces, close the device; never raises."""
         with self._lock:
@@ -265,36 +241,6 @@ class ForceDimensionDevice:
             self._saved_switch_interval = None
 
     # ---- servo loop side --------------------------------------------------------------------
-    def read(self):
-        """The latest sample: x [m], v [m/s], f [N] (zeros: no sensor), each of shape (dof,)."""
-        if self._state != "started":
-            raise RuntimeError(f"ForceDimensionDevice is {self._state}: start() it first")
-        with self._lock:
-            x, v, fault = list(self._x), list(self._v), self.fault
-        if fault:
-            raise ForceDimensionError(fault)
-        n = self.dof
-        return np.array(x[:n]), np.array(v[:n]), np.zeros(n)
-
-    def command(self, tau):
-        """Render a force [N], shape (dof,), until the next command (see the module docstring)."""
-        f, saturated, finite = limit_force(tau, self.dof, self.max_force)
-        if not finite:
-            self.refused += 1
-        hand_to_servo_thread(self, f, saturated)
-
-    @property
-    def applied(self):
-        """The force the last command renders [N], shape (dof,)."""
-        return self._applied.copy()
-
-    def take_cut(self):
-        """Where the watchdog stopped rendering a command since the last call: the position read
-        in that frame [m], shape (dof,); None if it did not."""
-        with self._lock:
-            c, self._cut = self._cut, None
-        return None if c is None else np.array(c[: self.dof])
-
     # ---- the servo thread ---------------------------------------------------------------------
     def _serve(self):
         dhd, ID = self._dhd, self._id

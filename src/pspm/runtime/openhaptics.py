@@ -53,6 +53,7 @@ import time
 import numpy as np
 
 from pspm.extras import MissingExtra
+from pspm.runtime.servo_device import ServoThreadDevice
 
 __all__ = ["DependencyNotInstalled", "OpenHapticsDevice", "OpenHapticsError"]
 
@@ -90,36 +91,6 @@ _REQUIRED = {
 }
 
 
-
-def limit_force(tau, dof, max_force):
-    """A command ``tau`` [N], shape (dof,), as the 3-axis force a device renders: scaled down
-    (direction kept) to ``max_force`` [N], zero if not finite.  Returns (f (3,) [N], saturated,
-    finite); a wrong shape is a ``ValueError``.  (The OpenHaptics and Force Dimension backends.)"""
-    tau = np.asarray(tau, dtype=float).reshape(-1)
-    if tau.shape != (dof,):
-        raise ValueError(f"command needs {dof} force component(s), got shape {tau.shape}")
-    f = np.zeros(3)
-    f[:dof] = tau
-    norm = float(np.sqrt(f @ f))
-    if not math.isfinite(norm):
-        f[:] = 0.0
-        return f, True, False
-    if norm > max_force:
-        f *= max_force / norm
-        return f, True, True
-    return f, False, True
-
-
-def hand_to_servo_thread(dev, f, saturated):
-    """Give the force ``f`` (3,) [N] to a backend's servo thread (under its lock, unless it is
-    stopping), restart its watchdog's clock, and record what is applied."""
-    with dev._lock:
-        if not dev._stopping:
-            dev._cmd = (float(f[0]), float(f[1]), float(f[2]))
-            dev._t_cmd = time.monotonic()
-            dev._cutting = False
-    dev.saturated = saturated
-    dev._applied = f[: dev.dof].copy()
 
 class DependencyNotInstalled(MissingExtra):
     """pyOpenHaptics or the OpenHaptics native library (libHD) is not available (``pspm.extras.MissingExtra``
@@ -169,7 +140,7 @@ def load_pyopenhaptics():
     return type("PyOpenHaptics", (), mods)
 
 
-class OpenHapticsDevice:
+class OpenHapticsDevice(ServoThreadDevice):
     """A PHANTOM/Touch device as a runtime device (see the module docstring).
 
     Parameters
@@ -205,6 +176,9 @@ class OpenHapticsDevice:
     """
 
     simulated = False
+
+    _Error = OpenHapticsError
+    _name = "OpenHapticsDevice"
 
     def __init__(self, dof=1, *, device_name=None, max_force=None, watchdog=0.0):
         if dof not in (1, 3):
@@ -247,26 +221,7 @@ class OpenHapticsDevice:
         self._buf = [(ctypes.c_double * 3)() for _ in range(3)]   # position, velocity, force
 
     # ---- context manager ----------------------------------------------------------------
-    def __enter__(self):
-        self.start()
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-        return False
-
     # ---- lifecycle --------------------------------------------------------------------------
-    def start(self):
-        if self._state != "new":
-            raise RuntimeError(f"OpenHapticsDevice already {self._state}; make a new one")
-        self._state = "started"
-        try:
-            self._open()
-        except BaseException:
-            self._state = "closed"
-            self._shutdown()
-            raise
-
     def _open(self):
         oh = self._oh
         hd, d = oh.hd, oh.hd_define
@@ -302,14 +257,6 @@ class OpenHapticsDevice:
         if self.fault:
             raise OpenHapticsError(self.fault)
 
-    def close(self):
-        if self._state == "closed":
-            return
-        was_started = self._state == "started"
-        self._state = "closed"
-        if was_started:
-            self._shutdown()
-
     def _shutdown(self):
         """Zero force, stop the scheduler, disable forces and the device; never raises."""
         oh = self._oh
@@ -337,46 +284,6 @@ class OpenHapticsDevice:
             self._saved_switch_interval = None
 
     # ---- servo loop side --------------------------------------------------------------------
-    def read(self):
-        """The latest servo sample.
-
-        Returns
-        -------
-        x, v, f : ndarray, shape (dof,)
-            Position [m], velocity [m/s], external force estimate [N] (zeros: no sensor).
-        """
-        if self._state != "started":
-            raise RuntimeError(f"OpenHapticsDevice is {self._state}: start() it first")
-        with self._lock:
-            x, v, fault = self._x, self._v, self.fault
-        if fault:
-            raise OpenHapticsError(fault)
-        n = self.dof
-        return np.array(x[:n]), np.array(v[:n]), np.zeros(n)
-
-    def command(self, tau):
-        """Render a force until the next command.
-
-        Parameters
-        ----------
-        tau : array_like, shape (dof,)
-            Force [N]; scaled down (direction kept) to ``max_force``, zero if non-finite.
-        """
-        f, saturated, _ = limit_force(tau, self.dof, self.max_force)
-        hand_to_servo_thread(self, f, saturated)
-
-    @property
-    def applied(self):
-        """The force the last command renders [N], shape (dof,) (after the scaling to ``max_force``)."""
-        return self._applied.copy()
-
-    def take_cut(self):
-        """Where the watchdog stopped rendering a command since the last call: the position read
-        in that servo frame [m], shape (dof,); None if it did not."""
-        with self._lock:
-            c, self._cut = self._cut, None
-        return None if c is None else np.array(c[: self.dof])
-
     # ---- HD scheduler thread ----------------------------------------------------------------
     def _drain_errors(self, get_error=None, limit=16):
         """Pop the HD error stack -> list of error codes."""
