@@ -356,6 +356,14 @@ def _cmd_trace(a):
     return 0
 
 
+def _allow_active_arg(p, dest="set"):
+    """``--allow-active``: ``--set pspm.allow_active=true`` (run a held control that cannot be
+    passive at its servo rate instead of refusing it; reported NOT PASSIVE)."""
+    p.add_argument("--allow-active", action="append_const", const="pspm.allow_active=true", dest=dest,
+                   help="run a config whose held control cannot be passive at its servo rate (refused "
+                   "otherwise: B < K T / 2 or B T >= 2 M); the run is reported NOT PASSIVE")
+
+
 def _parser():
     p = argparse.ArgumentParser(prog="pspm", description="Passive set-position modulation: simulate, "
                                 "reproduce the paper, benchmark.")
@@ -367,6 +375,7 @@ def _parser():
     r.add_argument("--seed", type=int, default=None, help="seed of the network's randomness")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key with a TOML value, e.g. network.delay.max=1.5")
+    _allow_active_arg(r)
     r.add_argument("--no-plot", action="store_true", help="do not write figure.png")
     c = sub.add_parser("compare", help="one scenario with several coupling methods on identical traces: "
                        "DIR/METHOD/, compare.csv, compare.md, compare.png")
@@ -378,6 +387,7 @@ def _parser():
     c.add_argument("--seed", type=int, default=None, help="seed of the network's randomness (every method)")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key (a method's own key, e.g. tdpa.reflection=true, goes to it alone)")
+    _allow_active_arg(c)
     c.add_argument("--repeat", type=int, default=3, help="timed runs of each method's core (best is reported)")
     c.add_argument("--no-plot", action="store_true", help="do not write compare.png")
     q = sub.add_parser("reproduce", help="run every Section III and IV scenario and write report.md")
@@ -401,6 +411,7 @@ def _parser():
     sd.add_argument("--duration", type=_duration_arg(), default=None, help="override the scenario's duration [s]")
     sd.add_argument("--progress", action="store_true", help="write OUT/progress.json twice a second")
     sd.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    _allow_active_arg(sd)
     _realtime_args(sd)
     _dashboard_args(sd)
     sd.add_argument("--dashboard-link", default=None, help=argparse.SUPPRESS)   # pspm teleop's own dashboard
@@ -412,6 +423,7 @@ def _parser():
                     help="output directory (required; with --dashboard default: a new runs/SCENARIO-TIME)")
     tp.add_argument("--seed", type=int, default=None)
     tp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    _allow_active_arg(tp)
     tp.add_argument("--partition", action="append", default=[], type=_partition_arg(), metavar="T0:T1",
                     help="the relay drops everything between T0 and T1 [s] after the first datagram")
     tp.add_argument("--no-plot", action="store_true")

@@ -7,7 +7,14 @@ from pathlib import Path
 
 def format_summary(m):
     """The summary lines of a run's metrics, as `pspm run` prints them."""
-    lines = [f"  passivity margin       {m['passivity_margin']:.4g} J (>= 0: passive)"]
+    from pspm.analysis.metrics import passivity_verdict
+
+    lines = [f"  passivity margin       {m['passivity_margin']:.4g} J from t = 0, "
+             f"{m['passivity_margin_windowed']:.4g} J over every window (>= 0 up to round-off: passive)"]
+    if "passivity_margin_windowed2" in m:
+        lines.append(f"  per side, windowed     {m['passivity_margin_windowed1']:.4g} / "
+                     f"{m['passivity_margin_windowed2']:.4g} J (the network as an energy port)")
+    lines.append(f"  {passivity_verdict(m)}")
     if "hybrid_passivity_margin" in m:
         lines.append(f"  hybrid passivity (8)   min port work + V(0) = {m['hybrid_passivity_margin']:.4g} J (>= 0); "
                      f"{m['ve_steps']} VE steps, mean T {1e3 * m['ve_T_mean']:.1f} ms")
@@ -35,6 +42,17 @@ def format_summary(m):
     return "\n".join(lines)
 
 
+def warn_active(cfg):
+    """With ``pspm.allow_active``: one line on stderr per condition of passivity the config breaks."""
+    import sys
+
+    from pspm.scenarios.conditions import held_violations
+
+    if cfg["pspm"].get("allow_active"):
+        for v in held_violations(cfg):
+            print(f"warning: {v.message} (pspm.allow_active = true: run anyway, reported NOT PASSIVE)", file=sys.stderr)
+
+
 def run_scenario(name, out, *, seed=None, overrides=(), plot=True, quiet=False):
     """Resolve, simulate, analyse and write one run; returns (result, metrics)."""
     from pspm.analysis import compute_metrics
@@ -43,6 +61,7 @@ def run_scenario(name, out, *, seed=None, overrides=(), plot=True, quiet=False):
     from pspm.sim.output import write_run
 
     cfg = resolve(name, overrides, seed=seed)
+    warn_active(cfg)
     res = simulate(cfg)
     metrics = compute_metrics(res)
     write_run(res, out, metrics)

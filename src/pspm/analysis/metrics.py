@@ -71,6 +71,122 @@ def passivity_series(res):
     return V, W
 
 
+#: what the windowed margin's storage holds (summary.json ``windowed_storage``)
+WINDOWED_STORAGE = ("V = per side kinetic + 1/2|x - ybar|_K^2 + reservoir E, plus the energy in flight (sent, not yet "
+                    "credited, not lost); credited at the window's start: the held dissipation each side booked since "
+                    "its last event (harvested at the next); an unpaid debt is not stored (it shows as excess)")
+
+
+def pending_credit(res, s):
+    """The held dissipation side ``s`` booked since its last event, per servo row [J] >= 0: what
+    its next event may harvest (``core.side.book_tick``), stored outside V until then.
+
+    Per tick j, from the readings (``xr``), the row's ybar and the force applied (the command
+    clipped at ``force_limit``): h_j = -tau_j . dx_j - d(1/2|x - ybar|_K^2) less what the clip
+    withheld from the motion, max((tau_j - tau_applied_j) . dx_j, 0) (``core.sampled``)."""
+    cfg, sv = res.config, res.servo
+    side = ("master", "slave")[s]
+    n = cfg["dof"]
+    K = _K(cfg, side, n)
+    x = sv["xr"][s] if sv.get("xr") is not None else sv["x"][s]
+    yb = sv["ybar"][s]
+    lim = float(cfg[side]["force_limit"])
+    tau = sv["tau"][s]
+    tap = np.clip(tau, -lim, lim)
+    dx = np.diff(x, axis=0)
+    h = -(tap[:-1] * dx).sum(axis=1) - _quad(x[1:] - yb[:-1], K) + _quad(x[:-1] - yb[:-1], K)
+    h -= np.maximum(((tau[:-1] - tap[:-1]) * dx).sum(axis=1), 0.0)
+    N = len(res.t)
+    H = np.concatenate([[0.0], np.cumsum(h)])[:N]                   # booked over ticks < j
+    k = np.rint(np.asarray(res.events[s]["t"]) * cfg["servo_rate"]).astype(np.int64)
+    k = k[(k >= 0) & (k < N)]
+    last = np.zeros(N, np.int64)
+    last[k] = k
+    last = np.maximum.accumulate(last)
+    return np.maximum(H - H[last], 0.0)
+
+
+def windowed_excess(G, credit):
+    """The largest G(t2) - G(t1) - credit(t1) over t1 <= t2, in one pass (a running minimum) [J],
+    and the rows (i1, i2) where it is reached.  G = V - W (stored less supplied); >= 0 always
+    (t1 = t2 = 0)."""
+    floor = np.minimum.accumulate(G + credit)
+    ex = G - floor
+    i2 = int(np.argmax(ex))
+    i1 = int(np.argmin((G + credit)[:i2 + 1]))
+    return float(ex[i2]), i1, i2
+
+
+def side_series(res, s):
+    """Side s alone, the network as an energy port: V_s - W_s - (dEy - dEx - dEd by t) [J] per
+    servo row (V_s = kinetic + 1/2|x - ybar|_K^2 + E, W_s its robot's exact port work)."""
+    cfg, sv = res.config, res.servo
+    n = cfg["dof"]
+    V = sv["ke"][s] + _quad(sv["x"][s] - sv["ybar"][s], _K(cfg, ("master", "slave")[s], n)) + sv["E"][s]
+    e = res.events[s]
+    net = np.concatenate([[0.0], np.cumsum(e["dEy"] - e["dEx"] - e["dEd"])])
+    eps = 0.25 / cfg["servo_rate"]
+    idx = np.searchsorted(np.asarray(e["t"]), res.t + eps, side="right")
+    return V - sv["W"][s] - net[idx]
+
+
+def round_off(res, V, W):
+    """What round-off allows a margin [J]: 1e-9 of the largest stored energy, port work and charge
+    paid that the balance sums and cancels, at least 1e-12 J."""
+    paid = float(np.abs(res.accounting[:, 1]).sum()) if res.accounting is not None else 0.0
+    return 1e-12 + 1e-9 * (float(np.max(np.abs(V))) + float(np.max(np.abs(W))) + paid)
+
+
+def windowed_passivity(res, V=None, W=None):
+    """Passivity over every window [t1, t2]: the pair's and each side's margin [J] (minus the
+    largest energy made over a window, ``windowed_excess``; 0 up to round-off: passive), the
+    worst window [s] and the round-off allowance [J].  See ``WINDOWED_STORAGE``."""
+    if V is None:
+        V, W = passivity_series(res)
+    sides = (0,) if res.ve is not None else (0, 1)
+    credit = {s: pending_credit(res, s) for s in sides}
+    ex, i1, i2 = windowed_excess(V - W, sum(credit.values()))
+    out = {"passivity_margin_windowed": -ex, "passivity_window": [float(res.t[i1]), float(res.t[i2])],
+           "passivity_tolerance": round_off(res, V, W)}
+    for s in sides:
+        exs, j1, j2 = windowed_excess(side_series(res, s), credit[s])
+        out[f"passivity_margin_windowed{s + 1}"] = -exs
+        out[f"passivity_window{s + 1}"] = [float(res.t[j1]), float(res.t[j2])]
+    return out
+
+
+def not_passive_reasons(m, cfg):
+    """What pspm knows of why a run is not passive (``m`` its metrics): a list of short lines."""
+    from pspm.scenarios.conditions import held_violations
+
+    out = [v.message for v in held_violations(cfg)]
+    if not cfg["pspm"]["enabled"]:
+        out.append("PSPM off (pspm.enabled = false: plain delayed PD coupling, no passivity claimed)")
+    elif cfg["pspm"].get("sampling") == "continuous":
+        out.append("pspm.sampling = 'continuous': D_min (5) as if the control (2) were continuous, which a "
+                   "held control is not")
+    for s in (1, 2):
+        if (m.get(f"debt_final{s}") or 0.0) > m["passivity_tolerance"]:
+            out.append(f"side {s} ends with an unpaid debt of {m[f'debt_final{s}']:.4g} J (its held control gave "
+                       f"energy its reservoir and spring could not pay)")
+        if m.get(f"saturated_ticks{s}"):
+            out.append(f"side {s}'s actuator saturated on {m[f'saturated_ticks{s}']} ticks")
+    if not out:
+        out.append("none known to pspm: please report it with this run's summary.json")
+    return out
+
+
+def passivity_verdict(m):
+    """One line: PASSIVE over every window, or NOT PASSIVE with the amount, where and why."""
+    tol = m["passivity_tolerance"]
+    if m["passivity_margin_windowed"] >= -tol:
+        return (f"passive over every window (margin {m['passivity_margin_windowed']:.3g} J, round-off "
+                f"{tol:.2g} J)")
+    t1, t2 = m["passivity_window"]
+    return (f"NOT PASSIVE: {-m['passivity_margin_windowed']:.4g} J made over t = {t1:.4g} .. {t2:.4g} s; reason: "
+            + "; ".join(m["not_passive_reasons"]))
+
+
 def _phase_windows(cfg, kind):
     out, t0 = [], 0.0
     for p in cfg["operator"]["phases"]:
@@ -199,4 +315,8 @@ def compute_metrics(res):
     m["coordination"] = coordination(res)
     m["final_abs_x1_minus_x2"] = float(np.linalg.norm(res.servo["x"][0][-1] - res.servo["x"][1][-1]))
     m["network"] = res.network
+    m.update(windowed_passivity(res, V, W))
+    m["passive"] = bool(m["passivity_margin_windowed"] >= -m["passivity_tolerance"])
+    m["not_passive_reasons"] = [] if m["passive"] else not_passive_reasons(m, res.config)
+    m["windowed_storage"] = WINDOWED_STORAGE
     return m

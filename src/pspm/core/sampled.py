@@ -98,6 +98,35 @@ def saturation_work(tau_applied, tau, x0, x1):
 
 
 @njit(cache=True, inline="always")
+def clip_absorbed(tau_applied, tau, x0, x1):
+    """Energy [J] >= 0 that a saturated actuator withheld from the motion over one tick, which the
+    held dissipation counts and the reservoir may not: max(sum_i (tau_i - tau_applied_i) (x1_i -
+    x0_i), 0).
+
+    Where the actuator clips the force (2) asks for and the robot moves with the spring's pull
+    (towards ybar), the spring's energy falls by more than the clipped force delivered: the held
+    dissipation ``held_dissipation`` (of the force applied) books the difference as dissipated.
+    It is not damping: it leaves the stored energy for good, and when the robot later moves
+    against the clipped pull the spring's energy rises by more than the robot's work.  Netting
+    the second against the first within an interval makes energy over the window between them
+    (the pair's stored energy rises more than its ports put in), so the side books only
+    ``held_dissipation - clip_absorbed``: the unsaturated held formula B v.dx - 1/2|dx|_K^2 where
+    the clip withheld, the applied one where it put in.  0 exactly where nothing clips.
+
+    Parameters
+    ----------
+    tau_applied, tau : ndarray, shape (n,)
+        Force applied over the tick (saturated) and the force (2) asked for [N].
+    x0, x1 : ndarray, shape (n,)
+        Positions read at the start and at the end of the tick [m].
+    """
+    w = 0.0
+    for i in range(x0.shape[0]):
+        w += (tau[i] - tau_applied[i]) * (x1[i] - x0[i])
+    return w if w > 0.0 else 0.0
+
+
+@njit(cache=True, inline="always")
 def harvest(sampling, D_est, H, debt):
     """D_min(k-1) and the charge of an event from its interval's accounting.
 

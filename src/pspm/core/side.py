@@ -44,7 +44,7 @@ from numba import njit
 
 from pspm.core.pspm import DMIN_SAMPLES, dmin_range, interval_reset, interval_track, spring_energy
 from pspm.core.pspm import event as pspm_event
-from pspm.core.sampled import SAMPLING_HELD, charge_due, harvest, held_dissipation, saturation_work
+from pspm.core.sampled import SAMPLING_HELD, charge_due, clip_absorbed, harvest, held_dissipation, saturation_work
 
 #: D_min of a side whose dissipation is known exactly (a VE: the discrete damper of (7), or the
 #: coupling's held dissipation booked by ``book_exact``): the estimate is the held dissipation.
@@ -138,11 +138,13 @@ def book_tick(p, st, r_prev, r, tau_app, tau, dt):
     """Book the tick just ended: the readings went from ``r_prev`` to ``r`` (n,) [m] over ``dt``
     [s] under the force ``tau_app`` (n,) [N] held (applied, saturated), ``tau`` (n,) [N] the force
     (2) asked for.  Adds the samples bound of D_min and the per-axis range (5), the held
-    control's exact dissipation (``sampled.held_dissipation``, at the ybar in force), and with
+    control's exact dissipation (``sampled.held_dissipation``, at the ybar in force) less what a
+    saturated actuator withheld from the motion (``sampled.clip_absorbed``: not damping, never
+    harvested nor netted against a later tick's energy), and with
     continuous sampling (PSPM on) the saturation's work beyond (2) to the debt."""
     sc, vec = st.sc, st.vec
     sc[S_ACC] += interval_track(r, r_prev, p.B, dt, vec[V_XMAX], vec[V_XMIN], p.enc)
-    sc[S_HELD] += held_dissipation(tau_app, r_prev, r, vec[V_YBAR], p.K)
+    sc[S_HELD] += held_dissipation(tau_app, r_prev, r, vec[V_YBAR], p.K) - clip_absorbed(tau_app, tau, r_prev, r)
     if p.sampling != SAMPLING_HELD and p.enabled:
         sc[S_DEBT] += saturation_work(tau_app, tau, r_prev, r)
 
@@ -159,7 +161,10 @@ def book_tick_cut(p, st, r_prev, r_cut, r, tau_app, tau, dt):
     for i in range(r.shape[0]):       # held_dissipation at zero force: only the spring's change
         d = r[i] - r_cut[i]
         h1 -= p.K[i] * (r_cut[i] - ybar[i]) * d + 0.5 * p.K[i] * d * d
-    sc[S_HELD] += h0 + h1
+    a = 0.0                           # clip_absorbed of the two parts together (the cut: tau_app = 0)
+    for i in range(r.shape[0]):
+        a += (tau[i] - tau_app[i]) * (r_cut[i] - r_prev[i]) + tau[i] * (r[i] - r_cut[i])
+    sc[S_HELD] += h0 + h1 - (a if a > 0.0 else 0.0)
     if p.sampling != SAMPLING_HELD and p.enabled:
         w = 0.0
         for i in range(r.shape[0]):

@@ -17,6 +17,22 @@ from numba import njit
 MODELS = {"point": 0, "arm2": 1}
 
 
+def arm_params(link_mass, link_length):
+    """The arm's ``mp`` (8,) from its links, uniform and slender: centre of mass at mid-length,
+    I = m l^2 / 12 (``link_mass`` [kg], ``link_length`` [m], 2 each)."""
+    m1, m2 = np.broadcast_to(np.asarray(link_mass, float), (2,))
+    l1, l2 = np.broadcast_to(np.asarray(link_length, float), (2,))
+    return np.array([m1, m2, l1, l2, l1 / 2, l2 / 2, m1 * l1 ** 2 / 12, m2 * l2 ** 2 / 12])
+
+
+def mass_matrix_np(mp, q2):
+    """The arm's M(q) (2, 2) [kg m^2] at elbow angle ``q2`` [rad] (as ``mass_matrix``; numpy,
+    for the config checks)."""
+    M = np.zeros((2, 2))
+    mass_matrix.py_func(1, np.asarray(mp, float), np.array([0.0, q2]), M)
+    return M
+
+
 @njit(cache=True, inline="always")
 def mass_matrix(model, mp, x, M):
     """Fill M (n, n) with the inertia matrix M(x) [kg] (arm: [kg m^2])."""

@@ -19,6 +19,7 @@ from pspm.dynamics.interaction import PHASE_KINDS, tremor_frequencies
 from pspm.dynamics.robots import MODELS
 from pspm.network.channel import DELAYS, LOSS_MODELS, read_trace
 from pspm.network.recorded import read_recorded
+from pspm.scenarios.conditions import held_violations
 from pspm.schema import ConfigError, Spec  # noqa: F401 (ConfigError, Spec: part of this module's API)
 
 DMIN_MODES = ("range", "samples")
@@ -99,6 +100,9 @@ SCHEMA = {
     "pspm.dmin": Spec("choice", "range", "D_min estimate: eq. (5) 'range' or servo 'samples'",
                       choices=DMIN_MODES),
     "pspm.echo": Spec("bool", True, "send back overflow caused by received energy (the paper)"),
+    "pspm.allow_active": Spec("bool", False, "run a config whose held control (2) cannot be passive at its "
+                              "servo rate (B >= K T / 2 and B T < 2 M, see the README's sampled-data "
+                              "section) instead of refusing it; the run is reported NOT PASSIVE"),
     "pspm.sampling": Spec("choice", "held", "harvest: 'held' = at most what the held control (2) really "
                           "dissipated (passive); 'continuous' = (5) as if (2) were continuous (the paper's "
                           "letter; not passive with a held control)", choices=SAMPLING_MODES),
@@ -397,6 +401,13 @@ def validate(raw, base_dir=None, method=None):
                               f"network.gilbert.loss_good, loss_bad), got {net['loss']:g}")
     else:       # Bernoulli loss, the default: the resolved config as it always was
         del net["loss_model"], net["gilbert"]
+    if method in (None, "pspm"):
+        bad = held_violations(out)
+        if bad and not out["pspm"]["allow_active"]:
+            raise ConfigError(f"{bad[0].message}; lower it, raise servo_rate, or set pspm.allow_active = true "
+                              f"(--allow-active) to run it anyway, reported NOT PASSIVE")
+    if not out["pspm"]["allow_active"]:     # the default: the resolved config as it always was
+        del out["pspm"]["allow_active"]
     for table, owner in METHOD_TABLES.items():
         if owner != method:
             del out[table]

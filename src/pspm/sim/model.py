@@ -10,7 +10,7 @@ from collections import namedtuple
 import numpy as np
 
 from pspm.dynamics.interaction import PHASE_KINDS
-from pspm.dynamics.robots import MODELS
+from pspm.dynamics.robots import MODELS, arm_params
 from pspm.dynamics.sensor import velocity_alpha
 from pspm.network.channel import GilbertElliott, load_delay_spec, make_schedule, read_trace
 
@@ -48,10 +48,7 @@ def model_params(side, n):
     if model == MODELS["point"]:
         mp[:n] = axes(side["mass"], n)
     else:
-        m1, m2 = axes(side["link_mass"], 2)
-        l1, l2 = axes(side["link_length"], 2)
-        # uniform slender links: centre of mass at mid-length, I = m l^2 / 12
-        mp[:8] = (m1, m2, l1, l2, l1 / 2, l2 / 2, m1 * l1 ** 2 / 12, m2 * l2 ** 2 / 12)
+        mp[:8] = arm_params(side["link_mass"], side["link_length"])   # uniform slender links
     return model, mp
 
 
