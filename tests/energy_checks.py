@@ -5,12 +5,14 @@ compiled engine, and of the shared checker): the project's own test of passivity
   held over each tick, the force applied as the actuator saturated it, PSPM and its network
   ports), seen from its robot.  G(t) = sum_j tau_j . dx_j + E + 1/2 |x - ybar|_K^2 - (net energy
   in by t) may not grow; windowed: over every [t1, t2], crediting at t1 what the held force
-  really dissipated since the side's last event (harvested later).  The exact value is 0 up to
+  dissipated since the side's last event less what a clip withheld (``creditable_per_tick``:
+  what the side may harvest later).  The exact value is 0 up to
   round-off with exact readings.
 - ``closed_loop_excess(res)``: max over windows of V(t2) - V(t1) - W(t1, t2) - (credit at t1),
   V the stored energy (kinetic, springs, reservoirs, energy in flight), W the exact port work.
-- ``held_per_interval(res, s)``: what the held force dissipated over each event's interval,
-  recomputed from the servo log (the engine logs it as ``Dmin_held``).
+- ``held_per_interval(res, s)``: what a side may harvest of each event's interval (the held
+  force's dissipation less what a clip withheld), recomputed from the servo log (the engine logs
+  it as ``Dmin_held``).
 """
 import numpy as np
 
@@ -38,14 +40,28 @@ def held_per_tick(res, s, x=None):
     return -(tau[:-1] * dx).sum(axis=1) - 0.5 * (K * ((x[1:] - yb[:-1]) ** 2 - (x[:-1] - yb[:-1]) ** 2)).sum(axis=1)
 
 
+def creditable_per_tick(res, s, x=None):
+    """What a side may harvest of tick j (N-1,) [J]: ``held_per_tick`` less what a clipped
+    actuator withheld from the motion, max((tau_j - tau_applied_j) . dx_j, 0): the spring energy
+    that left because the clip did not deliver it is gone, not dissipation pending to be harvested
+    (netted against a later tick where the clip lets the spring's energy rise, it would make
+    energy over the window between them).  = the unsaturated held formula where nothing clips."""
+    sv = res.servo
+    x = sv["xr"][s] if x is None else x
+    dx = np.diff(x, axis=0)
+    withheld = ((sv["tau"][s][:-1] - applied_force(res, s)[:-1]) * dx).sum(axis=1)
+    return held_per_tick(res, s, x) - np.maximum(withheld, 0.0)
+
+
 def event_ticks(res, s):
     return np.rint(res.events[s]["t"] * res.config["servo_rate"]).astype(np.int64)
 
 
 def held_per_interval(res, s):
-    """What the held force dissipated over each event's interval (previous event's tick to its
-    tick), from the servo log [J], shape (events,)."""
-    h = np.concatenate([[0.0], np.cumsum(held_per_tick(res, s))])     # h up to tick j
+    """What side s may harvest of each event's interval (previous event's tick to its tick): the
+    held force's dissipation less what a clip withheld (``creditable_per_tick``), from the servo
+    log [J], shape (events,)."""
+    h = np.concatenate([[0.0], np.cumsum(creditable_per_tick(res, s))])     # h up to tick j
     k = event_ticks(res, s)
     return h[k] - h[np.concatenate([[0], k[:-1]])]
 
@@ -85,7 +101,7 @@ def controller_excess(res, s, *, windowed=True):
     G = controller_series(res, s)
     if not windowed:
         return float(np.max(G - G[0]))
-    floor = G + _credit_since_event(res, s, held_per_tick(res, s, res.servo["x"][s]))
+    floor = G + _credit_since_event(res, s, creditable_per_tick(res, s, res.servo["x"][s]))
     return float(np.max(G - np.minimum.accumulate(floor)))
 
 
@@ -96,7 +112,7 @@ def closed_loop_excess(res, *, windowed=True):
     if not windowed:
         return float(np.max(V - V[0] - W))
     sides = (0,) if res.ve is not None else (0, 1)
-    credit = sum(_credit_since_event(res, s, held_per_tick(res, s, res.servo["x"][s])) for s in sides)
+    credit = sum(_credit_since_event(res, s, creditable_per_tick(res, s, res.servo["x"][s])) for s in sides)
     if res.ve is not None:      # the VE's exact dissipation since its last event (at most 1 step)
         credit = credit + _ve_pending(res)
     G = V - W

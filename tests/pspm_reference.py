@@ -53,7 +53,7 @@ CASES = {
     "debt-250hz": ("stabilize", ["servo_rate=250.0", "network.period=0.004", "master.K=500.0", "master.B=0.5",
                                  "slave.K=500.0", "slave.B=0.5", "master.friction=0.0", "slave.friction=0.0",
                                  "duration=3.0", "master.Ebar=1e-6", "master.E0=1e-6", "slave.Ebar=1e-6",
-                                 "slave.E0=1e-6",
+                                 "slave.E0=1e-6", "pspm.allow_active=true",
                                  'operator.phases=[{until = 0.5, kind = "shake", amp = 0.01, freq = 3.0}, '
                                  '{until = 9.0, kind = "release"}]'], False),
     "haptic-contact": ("haptic-contact", ["duration=4.0", 'operator.phases=[{until = 0.3, kind = "release"}, '

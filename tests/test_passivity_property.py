@@ -2,19 +2,17 @@
 every run passes its checks, point-mass teleoperation also the friction-blind controller checks
 (--strict-controller), with the run contract's exact port work W1, W2 and packets.csv.
 
-One exception, a limit of the checker: its windowed checks credit at t1 an estimate of the
-dissipation pending since the side's last event (harvested at the next event): controller-w the
-unsaturated held formula B v.dx - 1/2|dx|_K^2, passivity-w the trapezoid of B v^2 over the servo
-samples.  What the held force really dissipated is -tau.dx - d(1/2|x - ybar|_K^2) with the force
-applied: more than the first with a saturated actuator, and more than the second on ticks of a
-coarse servo (250 Hz).  Where the real pending dissipation exceeds the checker's credit on some
-tick, a window can fail for a run that is exactly passive; on such runs (and only for those two
-checks) this test asserts the same windowed passivity with the exact credit (``energy_checks``,
-to round-off) in their place.
+One exception, a limit of the checker: its passivity-w credits at t1 the trapezoid of B v^2 over
+the servo samples as the dissipation pending since the side's last event (harvested at the next
+event).  What a side may harvest of a tick is the held dissipation -tau.dx - d(1/2|x - ybar|_K^2)
+less what a clipped actuator withheld (``energy_checks.creditable_per_tick``), which a coarse tick
+can make exceed the trapezoid.  On such runs (and only for that check) this test asserts the same
+windowed passivity with the exact credit (``energy_checks``, to round-off) in its place.  A
+saturated run gets no exception (issue 21: a clip's withheld work is not credited).
 """
 import numpy as np
 from configs import EXAMPLES, random_config
-from energy_checks import closed_loop_excess, controller_excess, held_per_tick, tolerance
+from energy_checks import closed_loop_excess, controller_excess, creditable_per_tick, tolerance
 from hypothesis import HealthCheck, given, settings
 
 from pspm.runner import run_scenario
@@ -28,16 +26,18 @@ CHECKER_RATES = (500.0, 1000.0, 2000.0)
 
 
 def credit_short(res):
-    """{check: whether the checker's windowed credit falls short of the exact one on a tick}."""
-    short_c = sum(res.saturated_ticks) > 0
-    short_p = short_c
+    """{check: whether the checker's windowed credit falls short of what a side may harvest on a
+    tick}.  controller-w credits the held control's dissipation with the force clipped, at least
+    what a side may harvest (``creditable_per_tick``: less what the clip withheld): never short.
+    passivity-w credits the trapezoid of B v^2, which a coarse tick's held dissipation can exceed."""
+    short_p = False
     for s in ((0,) if res.ve is not None else (0, 1)):
         B = np.broadcast_to(np.asarray(res.config[("master", "slave")[s]]["B"], float), (res.config["dof"],))
         v = res.servo["v"][s]
         trap = 0.5 * (B * (v[1:] ** 2 + v[:-1] ** 2)).sum(axis=1) * np.diff(res.t)
-        h = held_per_tick(res, s, res.servo["x"][s])
+        h = creditable_per_tick(res, s, res.servo["x"][s])
         short_p |= bool(np.any(h > trap + 1e-15))
-    return {"controller-w": short_c, "passivity-w": short_p}
+    return {"controller-w": False, "passivity-w": short_p}
 
 
 @settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow,

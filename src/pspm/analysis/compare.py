@@ -7,13 +7,16 @@ import math
 
 import numpy as np
 
-from pspm.analysis.metrics import _phase_windows, coordination, energy_in_flight
+from pspm.analysis.metrics import _phase_windows, coordination, energy_in_flight, pending_credit, windowed_excess
 
 #: (column, unit, meaning) of the comparison table
 COLUMNS = (
     ("method", "", "coupling method"),
     ("passivity_margin", "J", "min over t of V(0) + W(t) - V(t), V = kinetic + controller storages S1 + S2 + energy "
      "in flight, W the exact port work (>= 0: the closed loop passive)"),
+    ("passivity_margin_windowed", "J", "minus the largest V(t2) - V(t1) - (W(t2) - W(t1)) over every window [t1, t2], "
+     "crediting at t1 what a side booked to harvest later (PSPM and pd: the held dissipation since its last event; "
+     "the other methods book every tick) (0 up to round-off: passive over every window)"),
     ("controller_excess", "J", "max over t of sum_s sum_j tau_s,j . dx_s,j + S1 + S2 - S(0), tau the force applied "
      "(<= 0: the controllers never generated energy)"),
     ("debt_max", "J", "largest energy a controller gave without holding it (booked, paid first)"),
@@ -157,6 +160,16 @@ def mechanism_energy(res):
     return float(np.sum(tot["withheld"]) + np.sum(tot.get("overflow", 0.0)))
 
 
+def windowed_margin(res, V, W):
+    """Minus the largest energy made over a window [J] (``analysis.metrics.windowed_excess``):
+    PSPM and pd credit the held dissipation each side booked since its last event; TDPA, wave
+    and tank book every tick into their storage S, so nothing is pending."""
+    credit = 0.0
+    if method_name(res) in ("pspm", "pd"):
+        credit = sum(pending_credit(res, s) for s in (0, 1))
+    return -windowed_excess(V - W, credit + np.zeros(len(V)))[0]
+
+
 def compare_metrics(res, *, cost_per_tick_us=None):
     """The row of the comparison table for one run (``COLUMNS``), JSON-ready (None: undefined)."""
     cfg = res.config
@@ -175,6 +188,7 @@ def compare_metrics(res, *, cost_per_tick_us=None):
     return {
         "method": method_name(res),
         "passivity_margin": fin(np.min(V[0] + W - V)),
+        "passivity_margin_windowed": fin(windowed_margin(res, V, W)),
         "controller_excess": fin(np.max(controller_excess_series(res))),
         "debt_max": float(acct[:, 2].max()),
         "tracking_rms": fin(np.sqrt(np.mean(d[free] ** 2))) if free.any() else None,

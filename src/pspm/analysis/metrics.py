@@ -30,6 +30,16 @@ def energy_in_flight(res, t=None):
     return cum[np.searchsorted(tt[o], t + eps, side="right")]
 
 
+def port_work(res, s):
+    """Side s's cumulative port work [J] per servo row: the plants' exact ``W``, or without it (a
+    real device) the trapezoid of the sampled f.v."""
+    sv = res.servo
+    if "W" in sv:
+        return sv["W"][s]
+    P = (sv["f"][s] * sv["v"][s]).sum(axis=1)
+    return np.concatenate([[0.0], np.cumsum(0.5 * (P[1:] + P[:-1]) * np.diff(res.t))])
+
+
 def passivity_series(res):
     """Stored energy V(t) [J] and port work W(t) [J] on the servo samples.
 
@@ -48,11 +58,7 @@ def passivity_series(res):
     for s in sides:
         side = ("master", "slave")[s]
         V += sv["ke"][s] + _quad(sv["x"][s] - sv["ybar"][s], _K(cfg, side, n)) + sv["E"][s]
-        if "W" in sv:
-            W += sv["W"][s]
-        else:        # no exact port work (a real device): the trapezoid of the sampled f.v
-            P = (sv["f"][s] * sv["v"][s]).sum(axis=1)
-            W += np.concatenate([[0.0], np.cumsum(0.5 * (P[1:] + P[:-1]) * np.diff(res.t))])
+        W += port_work(res, s)
     if res.ve is not None:
         ve = res.ve
         M2 = np.broadcast_to(np.asarray(cfg["slave"]["mass"], float), (n,))
@@ -83,11 +89,14 @@ def pending_credit(res, s):
 
     Per tick j, from the readings (``xr``), the row's ybar and the force applied (the command
     clipped at ``force_limit``): h_j = -tau_j . dx_j - d(1/2|x - ybar|_K^2) less what the clip
-    withheld from the motion, max((tau_j - tau_applied_j) . dx_j, 0) (``core.sampled``)."""
+    withheld from the motion, max((tau_j - tau_applied_j) . dx_j, 0), and with an encoder the
+    reading-error bound of the change of force at tick j (``core.sampled``)."""
     cfg, sv = res.config, res.servo
     side = ("master", "slave")[s]
     n = cfg["dof"]
     K = _K(cfg, side, n)
+    if sv.get("tau") is None:
+        return np.zeros(len(res.t))
     x = sv["xr"][s] if sv.get("xr") is not None else sv["x"][s]
     yb = sv["ybar"][s]
     lim = float(cfg[side]["force_limit"])
@@ -96,9 +105,13 @@ def pending_credit(res, s):
     dx = np.diff(x, axis=0)
     h = -(tap[:-1] * dx).sum(axis=1) - _quad(x[1:] - yb[:-1], K) + _quad(x[:-1] - yb[:-1], K)
     h -= np.maximum(((tau[:-1] - tap[:-1]) * dx).sum(axis=1), 0.0)
+    enc = np.broadcast_to(np.asarray(cfg[side]["encoder"], float), (n,))
+    if np.any(enc > 0):     # the reading-error bound of each change of force (``sampled.force_change_bound``)
+        h[1:] -= (enc * np.abs(np.diff(tap[:-1], axis=0))).sum(axis=1)
     N = len(res.t)
     H = np.concatenate([[0.0], np.cumsum(h)])[:N]                   # booked over ticks < j
-    k = np.rint(np.asarray(res.events[s]["t"]) * cfg["servo_rate"]).astype(np.int64)
+    eps = 0.25 / cfg["servo_rate"]                 # an event and the servo row of its tick
+    k = np.searchsorted(res.t, np.asarray(res.events[s]["t"]) + eps, side="right") - 1
     k = k[(k >= 0) & (k < N)]
     last = np.zeros(N, np.int64)
     last[k] = k
@@ -127,14 +140,38 @@ def side_series(res, s):
     net = np.concatenate([[0.0], np.cumsum(e["dEy"] - e["dEx"] - e["dEd"])])
     eps = 0.25 / cfg["servo_rate"]
     idx = np.searchsorted(np.asarray(e["t"]), res.t + eps, side="right")
-    return V - sv["W"][s] - net[idx]
+    return V - port_work(res, s) - net[idx]
+
+
+def reading_error(res):
+    """What reading errors within one encoder count can show at a single servo row, not booked
+    yet [J] (0 with exact readings): per side eps . (|tau_n - tau_{n-1}| + |tau_n + K (xr_n -
+    ybar_n)|) + 1/2 eps' K eps at the worst row (summation by parts of the booked work's error:
+    the latest change of force and the force beyond the spring's; everything before them the
+    reading-error bound of ``core.sampled`` books), twice (a window has two ends), summed."""
+    cfg, sv = res.config, res.servo
+    n, out = cfg["dof"], 0.0
+    if sv.get("tau") is None or sv.get("xr") is None:
+        return 0.0
+    for s in ((0,) if res.ve is not None else (0, 1)):
+        side = ("master", "slave")[s]
+        enc = np.broadcast_to(np.asarray(cfg[side]["encoder"], float), (n,))
+        if not np.any(enc > 0):
+            continue
+        K, lim = _K(cfg, side, n), float(cfg[side]["force_limit"])
+        tap = np.clip(sv["tau"][s], -lim, lim)
+        dtau = np.abs(np.diff(tap, axis=0, prepend=tap[:1]))
+        c = np.abs(tap + K * (sv["xr"][s] - sv["ybar"][s]))
+        out += 2.0 * (float(((dtau + c) * enc).sum(axis=1).max()) + 0.5 * float((K * enc * enc).sum()))
+    return out
 
 
 def round_off(res, V, W):
-    """What round-off allows a margin [J]: 1e-9 of the largest stored energy, port work and charge
-    paid that the balance sums and cancels, at least 1e-12 J."""
+    """What a margin may show below 0 on a passive run [J]: 1e-9 of the largest stored energy,
+    port work and charge paid that the balance sums and cancels, at least 1e-12 J, plus with an
+    encoder what a reading error can show (``reading_error``)."""
     paid = float(np.abs(res.accounting[:, 1]).sum()) if res.accounting is not None else 0.0
-    return 1e-12 + 1e-9 * (float(np.max(np.abs(V))) + float(np.max(np.abs(W))) + paid)
+    return 1e-12 + 1e-9 * (float(np.max(np.abs(V))) + float(np.max(np.abs(W))) + paid) + reading_error(res)
 
 
 def windowed_passivity(res, V=None, W=None):

@@ -14,6 +14,8 @@ Every method is a module with the same small compiled interface, called by the s
 - ``after_tick(md, P, S, s, diss, x0, x1, tau, u, fcb)``: the plant has moved over the tick;
 - ``log_values(md, P, S, s, r, y, ybar)``: the servo log's y, ybar, and E, storage S, energy
   credited from and handed to the network.
+- ``pending(md, P, S, s)``: what side s booked to harvest later, outside its storage (the windowed
+  passivity margin credits it at a window's start; 0 for a method that books every tick);
 - ``packet_energy(md, P, S, s, q)`` (per-packet methods only): the energy packet q carries,
   which leaves the channel if it is lost (``sim.online``).
 

@@ -56,6 +56,12 @@ def log_values(md, P, S, s, r, y, ybar):
     raise NotImplementedError("compiled code only")
 
 
+def pending(md, P, S, s):
+    """What side s booked to harvest later, not in its storage yet [J] >= 0 (PSPM: the held
+    dissipation since its last event; the methods that book every tick: 0)."""
+    raise NotImplementedError("compiled code only")
+
+
 def packet_energy(md, P, S, s, q):
     """The energy [J] packet q of side s carries that leaves the channel if it is lost
     (per-packet methods: pspm, pd, tank; 0 for the others)."""
@@ -137,6 +143,15 @@ def _log_values(md, P, S, s, r, y, ybar):
 
     def impl(md, P, S, s, r, y, ybar):
         return f(md, P, S, s, r, y, ybar)
+    return impl
+
+
+@overload(pending, inline="always")
+def _pending(md, P, S, s):
+    f = _mod(P).pending
+
+    def impl(md, P, S, s):
+        return f(md, P, S, s)
     return impl
 
 

@@ -170,6 +170,15 @@ def after_tick(md, P, S, s, diss, x0, x1, tau, u, fcb):
 
 
 @hook
+def pending(md, P, S, s):
+    """The held dissipation side s booked since its last event, less the reading-error bound [J]
+    >= 0: what its next event may harvest (``core.side.run_event``)."""
+    sc = S.sc[s]
+    h = sc[side.S_HELD] - sc[side.S_BUDGET]
+    return h if h > 0.0 else 0.0
+
+
+@hook
 def log_values(md, P, S, s, r, y, ybar):
     """Fill the servo log's y, ybar (n,) [m]; return E, storage S [J], energy credited and sent [J]."""
     copy(y, S.vec[s, side.V_Y])

@@ -220,6 +220,12 @@ def after_tick(md, P, S, s, diss, x0, x1, tau, u, fcb):
 
 
 @hook
+def pending(md, P, S, s):
+    """Nothing pending: the method books every tick into its storage S [J]."""
+    return 0.0
+
+
+@hook
 def log_values(md, P, S, s, r, y, ybar):
     copy(y, S.y[s])
     copy(ybar, S.ybar[s])

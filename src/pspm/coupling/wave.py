@@ -228,6 +228,12 @@ def after_tick(md, P, S, s, diss, x0, x1, tau, u, fcb):
 
 
 @hook
+def pending(md, P, S, s):
+    """Nothing pending: the method books every tick into its storage S [J]."""
+    return 0.0
+
+
+@hook
 def log_values(md, P, S, s, r, y, ybar):
     copy(y, S.ylog[s])
     copy(ybar, S.ylog[s])

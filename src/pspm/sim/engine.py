@@ -57,10 +57,13 @@ from pspm.sim.online import (
     F_TRACK,
     F_V0,
     F_VMAX,
+    F_WEXCESS,
+    F_WFLOOR,
     G_FINITE,
     G_ON,
     G_SPRING,
     H_EPS,
+    H_C0,
     H_F0,
     H_F1,
     H_IT,
@@ -192,9 +195,15 @@ def _ve_tracked(A):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _fold_energy(A, it, V, W, F):
-    """Fold the stored energy V, port work W and energy in flight F [J] of row ``it``."""
+def _fold_energy(A, it, V, W, F, C):
+    """Fold the stored energy V, port work W and energy in flight F [J] of row ``it``, and over
+    every window with C [J] what the sides booked to harvest later (credited at a window's start)."""
     f = A.f
+    g = V - W
+    if g + C < f[F_WFLOOR]:
+        f[F_WFLOOR] = g + C
+    if g - f[F_WFLOOR] > f[F_WEXCESS]:
+        f[F_WEXCESS] = g - f[F_WFLOOR]
     if it == 0:
         f[F_V0] = V
     m = f[F_V0] + W - V
@@ -222,7 +231,7 @@ def _complete_row(A):
     V += h[H_TV0]
     V = V + h[H_V2]
     W = h[H_W0] + h[H_W2]
-    _fold_energy(A, np.int64(h[H_IT]), V, W, F)
+    _fold_energy(A, np.int64(h[H_IT]), V, W, F, h[H_C0])
     h[H_PEND] = 0.0
 
 
@@ -328,7 +337,7 @@ def _track(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
         V += tv1
     else:
         V = (ke0 + ke1) + (st0 + st1) + F
-    _fold_energy(A, it, V, Wc[0] + Wc[1], F)
+    _fold_energy(A, it, V, Wc[0] + Wc[1], F, method.pending(md, P, S, 0) + method.pending(md, P, S, 1))
     d2 = 0.0
     for i in range(n):
         d = x[0, i] - x[1, i]
@@ -357,6 +366,7 @@ def _track_haptic(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
     h = A.h
     h[H_PEND] = 1.0; h[H_IT] = it; h[H_TROW] = t; h[H_TV0] = ke0 + 0.5 * q0 + E0; h[H_W0] = Wc[0]
     h[H_F0] = (No0 - Ni0) - A.f[F_LOST]
+    h[H_C0] = method.pending(md, P, S, 0)
     _fold_tracking(A, x, last)
 
 

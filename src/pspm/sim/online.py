@@ -7,7 +7,8 @@ stored energy, port work, energy in flight and positions, on the same servo rows
 (the sums run in time order, numpy's in pairs):
 
 - the passivity margin min over t of V(0) + W(t) - V(t), the excess max V - V(0) - W and max V
-  [J], with V as ``analysis.metrics.passivity_series`` for pspm and pd (kinetic + coupling
+  [J], and over every window the largest V(t2) - V(t1) - (W(t2) - W(t1)) - C(t1) (a running
+  minimum of V - W + C; C what the methods booked to harvest later, ``pending``), with V as ``analysis.metrics.passivity_series`` for pspm and pd (kinetic + coupling
   spring 1/2|x - ybar|_K^2 on the true positions + reservoir E + energy in flight) and as
   ``analysis.compare.passivity`` for the other methods (kinetic + the method's storage S +
   energy in flight);
@@ -32,16 +33,16 @@ import numpy as np
 from numba import njit
 
 # scalars of ``Acc.f``
-(F_V0, F_MARGIN, F_EXCESS, F_VMAX, F_LOST, F_FLIGHT, F_FLIGHT_MAX, F_TRACK, F_FINAL_D, F_EMIN, F_KE) = (
-    0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 11)
-N_F = 13
+(F_V0, F_MARGIN, F_EXCESS, F_VMAX, F_LOST, F_FLIGHT, F_FLIGHT_MAX, F_TRACK, F_FINAL_D, F_EMIN, F_KE, F_WFLOOR,
+ F_WEXCESS) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 11, 13, 14)
+N_F = 15
 # haptic mode (``Acc.h``): a servo row waits for the VE updates within a quarter servo period
 # after it (the proxy's storage and the energy in flight are taken at its latest update by then,
 # as ``analysis.metrics``): pending, its time, its side-1 storage and port work, its energy in
 # flight of side 1 and lost; the proxy's storage V2 and port work W2 at its latest update, W2 so
 # far; side 2's energy in flight and lost; min W; the quarter period; the row index
-(H_PEND, H_TROW, H_TV0, H_W0, H_F0, H_V2, H_W2, H_W2ACC, H_F1, H_LOST1, H_WMIN, H_EPS, H_IT) = range(13)
-N_H = 13
+(H_PEND, H_TROW, H_TV0, H_W0, H_F0, H_V2, H_W2, H_W2ACC, H_F1, H_LOST1, H_WMIN, H_EPS, H_IT, H_C0) = range(14)
+N_H = 14
 # flags of ``Acc.flags``: the loop tracks; the storage of pspm/pd (true-x spring + E); every
 # state finite so far
 G_ON, G_SPRING, G_FINITE = range(3)
@@ -77,6 +78,8 @@ def make_acc(md, lost, spring, track, eps):
     f = np.zeros(N_F)
     f[F_MARGIN] = np.inf
     f[F_EXCESS] = -np.inf
+    f[F_WFLOOR] = np.inf
+    f[F_WEXCESS] = -np.inf
     f[F_VMAX] = -np.inf
     f[F_EMIN:F_EMIN + 2] = np.inf
     flags = np.zeros(3, np.bool_)

@@ -61,11 +61,11 @@ class Method:
 
         m = compute_metrics(res)
         if self.name not in SPRING_STORAGE:
-            from pspm.analysis.compare import in_flight, passivity
+            from pspm.analysis.compare import in_flight, passivity, windowed_margin
 
             V, W = passivity(res)
             F = in_flight(res)
-            m.update(passivity_margin=float(np.min(V[0] + W - V)), passivity_excess_max=float(np.max(V - V[0] - W)),
+            m.update(passivity_margin=float(np.min(V[0] + W - V)), passivity_margin_windowed=windowed_margin(res, V, W), passivity_excess_max=float(np.max(V - V[0] - W)),
                      stored_energy_max=float(np.max(V)), energy_in_flight_max=float(np.max(F, initial=0.0)),
                      energy_in_flight_final=float(F[-1]))
         return m

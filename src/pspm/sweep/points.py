@@ -17,7 +17,10 @@ Row metrics (units SI):
 - ``stable`` (bool): every logged state is finite and the run has settled at least ``hold``
   seconds before its end (no sustained oscillation, drift or divergence over the final ``hold``
   seconds: every axis of both sides within ``band`` of its final position).
-- ``passive`` (bool): ``passivity_margin >= -passive_tol``.
+- ``passive`` (bool): ``passivity_margin_windowed >= -passive_tol`` (passive over every window).
+- ``passivity_margin_windowed`` [J]: minus the largest V(t2) - V(t1) - W(t1, t2) - C(t1) over every
+  window [t1, t2], C what the sides booked to harvest later (``analysis.metrics.windowed_passivity``;
+  in the compiled loop ``sim.online``).
 - ``passivity_margin`` [J]: min over t of V(0) + W(t) - V(t): for pspm and pd
   ``compute_metrics``' (haptic mode: with the proxy's energy at its update times; >= 0 implies
   the hybrid passivity (8)), for the other methods ``pspm compare``'s (``analysis.compare``: V
@@ -124,8 +127,8 @@ def tracking_rms(res, metrics, criteria):
 
 
 def passive(res, metrics, criteria):
-    """True if the passivity margin is >= -passive_tol."""
-    pm = metrics["passivity_margin"]
+    """True if the passivity margin over every window is >= -passive_tol."""
+    pm = metrics["passivity_margin_windowed"]
     return bool(pm is not None and pm >= -criteria["passive_tol"])
 
 
@@ -168,9 +171,11 @@ def _acc(index, offset=0, finite_only=True):
 
 
 def _folded_passivity_margin(fo, criteria):
-    from pspm.sim.online import F_MARGIN
+    from pspm.sim.online import F_WEXCESS, G_FINITE
 
-    return _acc(F_MARGIN)(fo, criteria)
+    if not fo.acc.flags[G_FINITE]:
+        return math.nan
+    return -float(fo.acc.f[F_WEXCESS])
 
 
 def folded_passive(fo, criteria):
@@ -212,6 +217,7 @@ def _folded(name):
     from pspm.sim import online as o
 
     table = {"passivity_margin": _acc(o.F_MARGIN), "hybrid_passivity_margin": _folded_hybrid,
+             "passivity_margin_windowed": _folded_passivity_margin,
              "passivity_excess_max": _acc(o.F_EXCESS),
              "stored_energy_max": _acc(o.F_VMAX), "energy_in_flight_max": _acc(o.F_FLIGHT_MAX),
              "energy_in_flight_final": _acc(o.F_FLIGHT), "final_abs_x1_minus_x2": _acc(o.F_FINAL_D)}
@@ -233,6 +239,8 @@ def _passthrough(name):
 #: scalar metrics of ``compute_metrics`` a row may keep: name -> (dtype, unit, doc)
 PASSTHROUGH = {
     "passivity_margin": ("float", "J", "min over t of V(0) + W(t) - V(t) (>= 0: passive)"),
+    "passivity_margin_windowed": ("float", "J", "minus the largest V(t2) - V(t1) - W(t1, t2) - C(t1) over every "
+                                  "window, C what a side booked to harvest later (0 up to round-off: passive)"),
     "hybrid_passivity_margin": ("float", "J", "haptic mode: (8), min port work + V(0) (NaN in teleop mode)"),
     "passivity_excess_max": ("float", "J", "max over t of V(t) - V(0) - W(t)"),
     "stored_energy_max": ("float", "J", "max over t of the stored energy V(t)"),
@@ -258,7 +266,8 @@ for _s in (1, 2):
 ROW_METRICS = {
     "stable": RowMetric("stable", "bool", "", "finite and settled `hold` seconds before the end", stable,
                         folded_stable),
-    "passive": RowMetric("passive", "bool", "", "passivity_margin >= -passive_tol", passive, folded_passive),
+    "passive": RowMetric("passive", "bool", "", "passivity_margin_windowed >= -passive_tol (over every window)",
+                         passive, folded_passive),
     "tracking_rms": RowMetric("tracking_rms", "float", "m", "RMS over the run of |x1 - x2|", tracking_rms,
                               folded_tracking_rms),
     "settling_time": RowMetric("settling_time", "float", "s",
