@@ -161,7 +161,7 @@ def debt_run(*sets):
     """The master shaken by the hand, stiff and hardly damped at 250 Hz (B < K Ts / 2): the
     held control gives energy back each tick, and with reservoirs of 1 uJ and packets carrying
     nothing the events cannot always pay it (``test_sim_properties.LEAKY``, on the side)."""
-    cfg = cfg_of("servo_rate=250", "network.period=0.004", "master.K=500.0", "master.B=0.5",
+    cfg = cfg_of("servo_rate=250", "network.period=0.004", "master.K=500.0", "master.B=0.5", "pspm.allow_active=true",
                  "master.friction=0.0", "master.Ebar=1e-6", "master.E0=1e-6", "master.force_limit=100.0",
                  'operator.phases=[{until=0.5, kind="shake", amp=0.01, freq=3.0}, {until=9.0, kind="release"}]',
                  *sets)

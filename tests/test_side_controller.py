@@ -204,7 +204,7 @@ CASES = {
     "continuous-saturated": ['pspm.sampling="continuous"', "slave.force_limit=0.4"],
     "continuous-saturated-encoder": ['pspm.sampling="continuous"', "slave.force_limit=0.4", "slave.encoder=5e-5"],
     "held-saturated-debt": ["slave.force_limit=0.4", "slave.Ebar=1e-6", "slave.E0=0.0", "slave.B=0.2",
-                            "slave.K=600.0"],
+                            "slave.K=600.0", "pspm.allow_active=true"],     # B < K T / 2: a debt on purpose
     "pd": ["pspm.enabled=false"],
 }
 

@@ -168,6 +168,7 @@ def test_continuous_sampling_keeps_the_letter_of_the_paper(c, sampling):
 # The held spring is active when B < K Ts / 2 (Colgate): at 250 Hz, K = 500 N/m, B = 0.5 N s/m
 # each tick it releases 1/2 K dx^2 more than the damper takes.  Tiny reservoirs cannot pay it.
 LEAKY = ("servo_rate=250.0", "network.period=0.004", "master.K=500.0", "master.B=0.5", "slave.K=500.0",
+         "pspm.allow_active=true",      # refused otherwise: it breaks B >= K T / 2 on purpose
          "slave.B=0.5", "master.friction=0.0", "slave.friction=0.0", "duration=3.0",
          'operator.phases=[{until = 0.5, kind = "shake", amp = 0.01, freq = 3.0}, {until = 9.0, kind = "release"}]')
 

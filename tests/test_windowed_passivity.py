@@ -16,10 +16,10 @@ import re
 
 import numpy as np
 import pytest
-from configs import arm_min_inertia
+from configs import EXAMPLES, arm_min_inertia, random_config
 from conftest import run_cli
-from energy_checks import closed_loop_excess, tolerance
-from hypothesis import given, settings
+from energy_checks import closed_loop_excess, reading_allowance, tolerance
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from pspm.analysis.metrics import compute_metrics, windowed_excess
@@ -184,6 +184,8 @@ def any_config(draw):
     base, ov = draw(random_config(duration=(0.3, 1.2), encoder=draw(st.booleans())))
     dof = next(int(o.split("=")[1]) for o in ov if o.startswith("dof="))
     base = draw(st.sampled_from([b for b in SIBLINGS[base] if dof == 3 or b != "contact-3dof"]))
+    if base == "teleop-wan":        # its own burst loss (Gilbert-Elliott) and recorded delays stay
+        ov = [o for o in ov if not o.startswith(("network.loss=", "network.delay="))]
     kind = draw(st.sampled_from([None, None, None, None, "overshoot", "colgate"]))
     if kind is None:
         return base, ov, None
@@ -196,11 +198,12 @@ def any_config(draw):
     return base, [*ov, f"{s}.B={B!r}"], (s, kind)
 
 
-@settings(max_examples=max(300, int(__import__("configs").EXAMPLES)), deadline=None,
-          suppress_health_check=list(__import__("hypothesis").HealthCheck))
+@settings(max_examples=max(300, EXAMPLES), deadline=None, suppress_health_check=list(HealthCheck))
 @given(any_config())
 def test_every_accepted_run_is_passive_over_every_window_and_every_refusal_has_its_reason(c):
     base, ov, breach = c
+    event(f"family {base}")
+    event("refused" if breach is not None else "accepted")
     if breach is not None:
         s, kind = breach
         with pytest.raises(ConfigError) as e:
@@ -214,8 +217,8 @@ def test_every_accepted_run_is_passive_over_every_window_and_every_refusal_has_i
     assert not held_violations(cfg)
     res = simulate(cfg)
     m = compute_metrics(res)
-    from energy_checks import reading_allowance
-
+    event("saturated" if sum(res.saturated_ticks) else "unsaturated")
+    event("encoder" if reading_allowance(res) > 0 else "exact readings")
     unpaid = float(res.accounting[:, 3].sum())
     slack = tolerance(res) + 2 * reading_allowance(res)
     if unpaid > m["passivity_tolerance"]:        # what pspm could not pay, it says

@@ -78,9 +78,10 @@ def passivity_series(res):
 
 
 #: what the windowed margin's storage holds (summary.json ``windowed_storage``)
-WINDOWED_STORAGE = ("V = per side kinetic + 1/2|x - ybar|_K^2 + reservoir E, plus the energy in flight (sent, not yet "
-                    "credited, not lost); credited at the window's start: the held dissipation each side booked since "
-                    "its last event (harvested at the next); an unpaid debt is not stored (it shows as excess)")
+WINDOWED_STORAGE = ("V = per side kinetic + 1/2|x - ybar|_K^2 + reservoir E (haptic mode: the proxy's at its update "
+                    "times, (8)), plus the energy in flight (sent, not yet credited, not lost); credited at the "
+                    "window's start: the held dissipation each side booked since its last event (the VE: its steps' "
+                    "exact dissipation), harvested at the next; an unpaid debt is not stored (it shows as excess)")
 
 
 def pending_credit(res, s):
@@ -117,6 +118,29 @@ def pending_credit(res, s):
     last[k] = k
     last = np.maximum.accumulate(last)
     return np.maximum(H - H[last], 0.0)
+
+
+def ve_pending(res):
+    """Haptic mode: the dissipation of the VE steps done since the proxy's last event, per servo
+    row [J] (what its next event harvests; the proxy's storage, taken at the step boundaries, has
+    already lost it): B2 vhat^2 T a step for the integrator (7), the coupling's exact held
+    dissipation ``Dh`` for a MuJoCo world."""
+    ve, cfg = res.ve, res.config
+    n = cfg["dof"]
+    if "Dh" in ve:
+        d = np.asarray(ve["Dh"], float)
+    else:
+        B2 = np.broadcast_to(np.asarray(cfg["slave"]["B"], float), (n,))
+        vh = 0.5 * (ve["v"] + ve["v_next"])
+        d = (B2 * vh * vh).sum(axis=1) * ve["T"]
+    D = np.concatenate([[0.0], np.cumsum(d)])
+    eps = 0.25 / cfg["servo_rate"]
+    k = np.maximum(np.searchsorted(ve["t"], res.t + eps, side="right") - 1, 0)     # the step in progress
+    te = np.asarray(res.events[1]["t"])
+    last = np.searchsorted(te, res.t + eps, side="right") - 1
+    kl = np.maximum(np.searchsorted(ve["t"], te + eps, side="right") - 1, 0)        # an event's step
+    base = np.where(last >= 0, D[kl[np.maximum(last, 0)]] if len(te) else 0.0, 0.0)
+    return np.maximum(D[k] - base, 0.0)
 
 
 def windowed_excess(G, credit):
@@ -182,7 +206,8 @@ def windowed_passivity(res, V=None, W=None):
         V, W = passivity_series(res)
     sides = (0,) if res.ve is not None else (0, 1)
     credit = {s: pending_credit(res, s) for s in sides}
-    ex, i1, i2 = windowed_excess(V - W, sum(credit.values()))
+    pair = sum(credit.values()) + (ve_pending(res) if res.ve is not None else 0.0)
+    ex, i1, i2 = windowed_excess(V - W, pair)
     out = {"passivity_margin_windowed": -ex, "passivity_window": [float(res.t[i1]), float(res.t[i2])],
            "passivity_tolerance": round_off(res, V, W)}
     for s in sides:

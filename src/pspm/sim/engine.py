@@ -64,6 +64,7 @@ from pspm.sim.online import (
     G_SPRING,
     H_EPS,
     H_C0,
+    H_C1,
     H_F0,
     H_F1,
     H_IT,
@@ -231,7 +232,7 @@ def _complete_row(A):
     V += h[H_TV0]
     V = V + h[H_V2]
     W = h[H_W0] + h[H_W2]
-    _fold_energy(A, np.int64(h[H_IT]), V, W, F, h[H_C0])
+    _fold_energy(A, np.int64(h[H_IT]), V, W, F, h[H_C0] + h[H_C1])
     h[H_PEND] = 0.0
 
 
@@ -482,6 +483,8 @@ def _ticks(md, ch, P, S, D, lg, log, A):
                     lim = np.int64(np.floor(tk / Ts + 1e-9))
                     got = _receive(md, ch, P, S, 1, lim, it, ptr, newest, seen, stats)
                     method.ve_event(md, P, S, tk, got, newest[1], x[1], log)
+                    if ve_tracked(A) and track:   # the steps done since the proxy's last event, not harvested
+                        A.h[H_C1] = method.pending(md, P, S, 1)
                     if kv < n_sent[1]:
                         method.send(md, P, S, 1, kv, x[1])
                     Tk = md.ve_T[kv]

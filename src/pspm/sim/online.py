@@ -41,8 +41,9 @@ N_F = 15
 # as ``analysis.metrics``): pending, its time, its side-1 storage and port work, its energy in
 # flight of side 1 and lost; the proxy's storage V2 and port work W2 at its latest update, W2 so
 # far; side 2's energy in flight and lost; min W; the quarter period; the row index
-(H_PEND, H_TROW, H_TV0, H_W0, H_F0, H_V2, H_W2, H_W2ACC, H_F1, H_LOST1, H_WMIN, H_EPS, H_IT, H_C0) = range(14)
-N_H = 14
+(H_PEND, H_TROW, H_TV0, H_W0, H_F0, H_V2, H_W2, H_W2ACC, H_F1, H_LOST1, H_WMIN, H_EPS, H_IT, H_C0,
+ H_C1) = range(15)
+N_H = 15
 # flags of ``Acc.flags``: the loop tracks; the storage of pspm/pd (true-x spring + E); every
 # state finite so far
 G_ON, G_SPRING, G_FINITE = range(3)
