@@ -226,3 +226,17 @@ def test_every_accepted_run_is_passive_over_every_window_and_every_refusal_has_i
         return
     assert m["passivity_margin_windowed"] >= -slack, (m["passivity_margin_windowed"], m["passivity_window"])
     assert closed_loop_excess(res) <= slack        # and by this suite's own numpy check
+
+
+@pytest.mark.parametrize("scene", ["mj-wall", "mj-box", "mj-peg"])
+def test_mujoco_scenes_are_passive_over_every_window_or_say_why(scene):
+    """A MuJoCo world's contacts can make energy (its audit sees it): with ve.audit = 'charge' the
+    VE pays it like a debt and the run is passive over every window, saturated device included;
+    with 'report' (the default) a run that is not says the world made it."""
+    for audit, limit in (("charge", 1.0), ("report", 7.9)):
+        res = simulate(resolve(scene, [("duration", 3.0), ("ve.audit", audit), ("master.force_limit", limit)]))
+        m = compute_metrics(res)
+        if audit == "charge":
+            assert m["passive"], (m["passivity_margin_windowed"], m["passivity_window"])
+        elif not m["passive"]:
+            assert m["ve_generated_energy"] > 0 and any("MuJoCo world made" in r for r in m["not_passive_reasons"])

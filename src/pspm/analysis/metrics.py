@@ -227,6 +227,10 @@ def not_passive_reasons(m, cfg):
     elif cfg["pspm"].get("sampling") == "continuous":
         out.append("pspm.sampling = 'continuous': D_min (5) as if the control (2) were continuous, which a "
                    "held control is not")
+    gen = m.get("ve_generated_energy") or 0.0
+    if gen > m["passivity_tolerance"] and cfg["ve"].get("audit") != "charge":
+        out.append(f"the MuJoCo world made {gen:.4g} J (its energy audit; ve.audit = 'charge' books it as the "
+                   f"VE's debt, paid like any other)")
     for s in (1, 2):
         if (m.get(f"debt_final{s}") or 0.0) > m["passivity_tolerance"]:
             out.append(f"side {s} ends with an unpaid debt of {m[f'debt_final{s}']:.4g} J (its held control gave "
