@@ -227,7 +227,7 @@ def _result(t, x1, x2, *, phases=None, margin=0.0):
     servo = {k: np.zeros((2, n, 1)) for k in ("f", "tau", "y", "ybar")}
     servo.update(x=x, v=v, E=np.zeros((2, n)), ke=np.zeros((2, n)))
     return Result(config=cfg, t=t, servo=servo, events=[], network={}, saturated_ticks=[0, 0],
-                  sent_dE=np.zeros((2, 0))), {"passivity_margin": margin}
+                  sent_dE=np.zeros((2, 0))), {"passivity_margin": margin, "passivity_margin_windowed": margin}
 
 
 CRIT = {k: v for k, (v, _) in CRITERIA.items()}
@@ -272,8 +272,10 @@ def test_tracking_rms_and_passive():
     res, m = _result(t, a * np.sin(2 * np.pi * t), np.zeros_like(t), margin=-1e-3)
     assert _metric("tracking_rms", res, m) == pytest.approx(a / math.sqrt(2), rel=1e-3)
     assert _metric("passive", res, m) is False
-    assert _metric("passive", res, {"passivity_margin": -1e-9}) is True
-    assert _metric("passive", res, {"passivity_margin": -1e-3}, passive_tol=1e-2) is True
+    assert _metric("passive", res, {"passivity_margin_windowed": -1e-9}) is True
+    assert _metric("passive", res, {"passivity_margin_windowed": -1e-3}, passive_tol=1e-2) is True
+    # passive is over every window: a run passive from t = 0 that made energy later is not
+    assert _metric("passive", res, {"passivity_margin": 0.0, "passivity_margin_windowed": -1e-3}) is False
 
 
 def test_run_point_pspm_passive_where_pd_is_not():
