@@ -18,7 +18,7 @@ SRC = Path(pspm.__file__).resolve().parent
 
 #: the layers, lowest first: a part may import its own layer and the ones before it
 LAYERS = (
-    ("pspm", "schema", "extras", "parse", "core", "bench_c"),   # foundation: nothing of pspm above
+    ("_version", "schema", "extras", "parse", "core", "bench_c"),   # foundation: nothing of pspm above
     ("dynamics", "network"),            # the robots, the operator, the walls; the channel
     ("haptics",),                       # the haptic device's integrator (dynamics)
     ("coupling",),                      # the coupling methods and their registry
@@ -29,8 +29,8 @@ LAYERS = (
     ("plotting",),                      # the only importers of matplotlib
     ("runtime",),                       # the real-time driver over UDP
     ("dashboard",),                     # the live web page (runtime's snapshots)
-    ("apps", "interop", "runner", "compare", "reproduce", "bench"),   # commands above runtime and dashboard
-    ("cli", "__main__"),                # the one parser tree
+    ("apps", "interop", "api", "runner", "comparison", "reproduce", "bench"),   # above runtime and dashboard
+    ("cli", "__main__", "pspm"),        # the one parser tree; the package's facade (the public API, lazily)
 )
 RANK = {part: i for i, layer in enumerate(LAYERS) for part in layer}
 

@@ -25,7 +25,7 @@ from energy_checks import (
     storage_excess,
 )
 
-from pspm.compare import resolve_methods
+from pspm.comparison import resolve_methods
 from pspm.scenarios import ConfigError
 from pspm.sim import simulate
 
@@ -248,7 +248,7 @@ BAD = [
 def test_reproduce_comparison_section(tmp_path, capsys):
     """``pspm reproduce``'s comparison section: a table per scenario with a row per method (its
     numbers those of the run directories it wrote) and the figure it links to."""
-    from pspm.compare import DEFAULT_METHODS
+    from pspm.comparison import DEFAULT_METHODS
     from pspm.reproduce import compare_section
 
     lines = compare_section(tmp_path, names=("stabilize", "track"), overrides=("duration=3.0",))

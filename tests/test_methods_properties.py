@@ -20,7 +20,7 @@ from energy_checks import (
 from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
-from pspm.compare import resolve_methods
+from pspm.comparison import resolve_methods
 from pspm.sim import simulate
 
 PASSIVE = ("pspm", "tdpa", "wave", "tank")

@@ -154,7 +154,7 @@ def bench_compare(scenario="contact", repeat=5, duration=140.0):
     the compiled loop of each method of ``pspm compare`` without logs, best of ``repeat``, on
     ``scenario`` run for ``duration`` [s] (None: its own; 140 s, the issue's goal, runs
     ``contact``'s 50 s script on in its final release)."""
-    from pspm.compare import DEFAULT_METHODS, core_time, resolve_methods
+    from pspm.comparison import DEFAULT_METHODS, core_time, resolve_methods
 
     cfgs = resolve_methods(scenario, DEFAULT_METHODS, () if duration is None else (("duration", duration),))
     per = {m: core_time(cfgs[m], m, repeat) for m in DEFAULT_METHODS}

@@ -27,23 +27,26 @@ def _cmd_list(a):
 
 def _cmd_run(a):
     from pspm.runner import run_scenario
-    from pspm.scenarios import ConfigError, resolve
-
-    if resolve(a.scenario, a.set, seed=a.seed)["operator"]["mode"] == "mouse":
-        raise ConfigError("operator.mode: 'mouse' is for the live runtime (pspm teleop/side --dashboard); the "
-                          "simulator plays operator.phases ('script')")
 
     run_scenario(a.scenario, a.out, seed=a.seed, overrides=a.set, plot=not a.no_plot)
     return 0
 
 
 def _cmd_compare(a):
-    from pspm.compare import compare, parse_methods, table_markdown
+    from pspm.api import compare
+    from pspm.comparison import parse_methods
 
     methods = parse_methods(a.methods)
-    rows, _ = compare(a.scenario, a.out, methods=methods, seed=a.seed, overrides=a.set, plot=not a.no_plot,
-                      repeat=a.repeat)
-    print(table_markdown(rows))
+    t0 = [time.perf_counter()]
+
+    def progress(m, res):
+        print(f"  {m:<5} {time.perf_counter() - t0[0]:5.1f} s (core {1e3 * res.metrics['core_seconds']:.0f} ms)",
+              flush=True)
+        t0[0] = time.perf_counter()
+
+    cmp = compare(a.scenario, methods=methods, seed=a.seed, overrides=a.set, repeat=a.repeat, progress=progress)
+    cmp.save(a.out, plot=not a.no_plot)
+    print(cmp.table())
     print(f"-> {a.out}/compare.md, compare.csv" + ("" if a.no_plot else ", compare.png"))
     return 0
 
@@ -359,6 +362,9 @@ def _cmd_trace(a):
 def _parser():
     p = argparse.ArgumentParser(prog="pspm", description="Passive set-position modulation: simulate, "
                                 "reproduce the paper, benchmark.")
+    from pspm._version import __version__
+
+    p.add_argument("--version", action="version", version=f"pspm {__version__}")
     sub = p.add_subparsers(dest="cmd", required=True)
     sub.add_parser("list", help="list the shipped scenarios")
     r = sub.add_parser("run", help="simulate a scenario and write its run directory")

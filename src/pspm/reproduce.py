@@ -756,7 +756,8 @@ def compare_section(out, *, seed=None, names=COMPARE_SCENARIOS, overrides=()):
     """The report's last section: ``pspm compare`` of every method on ``names`` (with
     ``overrides``, ``KEY=VALUE`` items) into ``out/compare/<name>/``; returns its Markdown lines.
     Measured, not claims of the paper: it does not change ``reproduce``'s result."""
-    from pspm.compare import DEFAULT_METHODS, compare, legend_markdown, table_markdown
+    from pspm.api import compare
+    from pspm.comparison import DEFAULT_METHODS, legend_markdown, table_markdown
 
     out = Path(out)
     lines = ["## The methods compared (`pspm compare`)", "",
@@ -765,8 +766,9 @@ def compare_section(out, *, seed=None, names=COMPARE_SCENARIOS, overrides=()):
     for name in names:
         t0 = time.perf_counter()
         print(f"[compare] {name} ...", end="", flush=True)
-        rows, _ = compare(name, out / "compare" / name, methods=DEFAULT_METHODS, seed=seed, overrides=overrides,
-                          quiet=True)
+        cmp = compare(name, methods=DEFAULT_METHODS, seed=seed, overrides=overrides)
+        cmp.save(out / "compare" / name)
+        rows = cmp.rows
         print(f" {time.perf_counter() - t0:.1f} s")
         passive = [r["method"] for r in rows if r["method"] != "pd" and (r["passivity_margin"] or 0.0) < -1e-6]
         lines += [table_markdown(rows, title=f"`{name}`"), "",

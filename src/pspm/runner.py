@@ -2,7 +2,6 @@
 
 The driver behind ``pspm run`` and ``pspm reproduce``; may import every layer below it.
 """
-from pathlib import Path
 
 
 def format_summary(m):
@@ -36,21 +35,15 @@ def format_summary(m):
 
 
 def run_scenario(name, out, *, seed=None, overrides=(), plot=True, quiet=False):
-    """Resolve, simulate, analyse and write one run; returns (result, metrics)."""
-    from pspm.analysis import compute_metrics
-    from pspm.scenarios import resolve
-    from pspm.sim import simulate
-    from pspm.sim.output import write_run
+    """Resolve, simulate, analyse and write one run (``pspm run``); returns (result, metrics).
 
-    cfg = resolve(name, overrides, seed=seed)
+    The public API's steps (``pspm.api``): ``load_config``, ``simulate``, ``Result.save``."""
+    from pspm.api import load_config, simulate
+
+    cfg = load_config(name, seed=seed, overrides=overrides)
     res = simulate(cfg)
-    metrics = compute_metrics(res)
-    write_run(res, out, metrics)
-    if plot:
-        from pspm.plotting import plot_run
-
-        plot_run(res, Path(out) / "figure.png")
+    res.save(out, plot=plot)
     if not quiet:
         print(f"{cfg['name']}: {cfg['duration']:g} s simulated -> {out}")
-        print(format_summary(metrics))
-    return res, metrics
+        print(format_summary(res.metrics))
+    return res, res.metrics

@@ -4,8 +4,9 @@ the Agg backend, so runs work headless).  ``figures``: a run's positions, forces
 ``compare``: the coupling methods of ``pspm compare`` overlaid.  May import: numpy, matplotlib
 (lazily) and the data of every layer below it (results, maps); never the runtime or the CLI.
 """
-from pspm.plotting.compare import plot_compare
-from pspm.plotting.figures import plot_energies, plot_forces, plot_positions, plot_run
+from pspm.plotting.compare import compare_figure, plot_compare
+from pspm.plotting.figures import plot_energies, plot_forces, plot_positions, plot_run, run_figure
 from pspm.plotting.sweep import plot_maps, plot_sweep
 
-__all__ = ["plot_compare", "plot_energies", "plot_forces", "plot_maps", "plot_positions", "plot_run", "plot_sweep"]
+__all__ = ["compare_figure", "plot_compare", "plot_energies", "plot_forces", "plot_maps", "plot_positions", "plot_run",
+           "plot_sweep", "run_figure"]

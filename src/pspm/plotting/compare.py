@@ -1,6 +1,4 @@
 """The methods of ``pspm compare`` overlaid: positions, the operator's force, controller storage."""
-from pspm.plotting.figures import _plt
-
 #: a colour per method, the same in every figure
 COLOURS = {"pspm": "tab:blue", "pd": "tab:gray", "tdpa": "tab:orange", "wave": "tab:green", "tank": "tab:red"}
 
@@ -13,10 +11,10 @@ def plot_compare(results, path=None, *, title=None, axs=None):
     """Overlay the runs of ``results`` ({method: Result}) on three panels: x1 (solid) and x2
     (dashed) [mm], the operator's force f1 [N], the storage S1 + S2 of the controllers [J].
     Written to ``path`` (PNG) if given; returns the axes."""
-    plt = _plt()
     fig = None
     if axs is None:
-        fig, axs = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+        fig = compare_figure_base()
+        axs = fig.axes
     for m, res in results.items():
         k = _stride(len(res.t))
         t, c = res.t[::k], COLOURS.get(m, None)
@@ -40,5 +38,34 @@ def plot_compare(results, path=None, *, title=None, axs=None):
     if path is not None and fig is not None:
         fig.tight_layout()
         fig.savefig(path, dpi=110)
-        plt.close(fig)
     return axs
+
+
+def compare_figure_base():
+    """An empty figure of the comparison's three panels (not attached to pyplot)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 8))
+    fig.subplots(3, 1, sharex=True)
+    return fig
+
+
+def compare_figure(results, *, title=None):
+    """The comparison's figure (``plot_compare``'s three panels) of ``results`` ({method: Result}).
+
+    Parameters
+    ----------
+    results : dict of str to pspm.sim.result.Result
+        One run per method, on the same scenario.
+    title : str, optional
+        The figure's title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Not attached to pyplot (``fig.savefig`` writes it).
+    """
+    fig = compare_figure_base()
+    plot_compare(results, title=title, axs=fig.axes)
+    fig.tight_layout()
+    return fig

@@ -97,11 +97,28 @@ def plot_ve_audit(res, ax=None):
     return ax
 
 
-def plot_run(res, path, *, title=None):
-    """Write the three-panel figure of a run to ``path`` (PNG); a MuJoCo VE adds its energy audit."""
-    plt = _plt()
+def run_figure(res, *, title=None):
+    """The run's figure: positions, forces and reservoir energies over time (a MuJoCo VE adds its
+    energy audit), as ``pspm run`` writes it to figure.png.
+
+    Parameters
+    ----------
+    res : pspm.sim.result.Result
+        A simulated run.
+    title : str, optional
+        The figure's title (default: the scenario's name and description).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        A figure of 3 panels (4 with a MuJoCo VE's audit), not attached to pyplot: it needs no
+        display, and ``fig.savefig`` writes it.
+    """
+    from matplotlib.figure import Figure
+
     audit = res.ve is not None and "G" in res.ve
-    fig, axs = plt.subplots(4 if audit else 3, 1, figsize=(9, 9.5 if audit else 7.5), sharex=True)
+    fig = Figure(figsize=(9, 9.5 if audit else 7.5))
+    axs = fig.subplots(4 if audit else 3, 1, sharex=True)
     plot_positions(res, axs[0])
     plot_forces(res, axs[1])
     plot_energies(res, axs[2])
@@ -111,6 +128,10 @@ def plot_run(res, path, *, title=None):
     c = res.config
     axs[0].set_title(title or f"{c['name']}: {c['description']}", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig
+
+
+def plot_run(res, path, *, title=None):
+    """Write the figure of a run (``run_figure``) to ``path`` (PNG); returns ``path``."""
+    run_figure(res, title=title).savefig(path, dpi=110)
     return path

@@ -59,14 +59,14 @@ OVERLAP_RUNS = 2000
 
 def sources_fingerprint():
     """(pspm version, digest of every pspm source file) of this process."""
-    import pspm
+    from pspm._version import __version__
 
     h = hashlib.sha256()
-    root = Path(pspm.__file__).resolve().parent
+    root = Path(__file__).resolve().parent.parent
     for p in sorted(root.rglob("*.py")):
         h.update(str(p.relative_to(root)).encode())
         h.update(p.read_bytes())
-    return pspm.__version__, h.hexdigest()[:16]
+    return __version__, h.hexdigest()[:16]
 
 
 def _lock_path():

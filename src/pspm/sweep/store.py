@@ -107,11 +107,11 @@ def next_chunk_index(out):
 
 def write_spec(out, spec, base):
     """Write ``spec.json`` (atomically): the resolved SPEC and its base config."""
-    import pspm
+    from pspm._version import __version__
 
     path = Path(out) / SPEC_FILE
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({"pspm": pspm.__version__, "spec": spec.to_dict(), "base_config": base},
+    tmp.write_text(json.dumps({"pspm": __version__, "spec": spec.to_dict(), "base_config": base},
                               indent=2) + "\n")
     os.replace(tmp, path)
 

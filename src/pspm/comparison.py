@@ -1,12 +1,15 @@
-"""``pspm compare``: one scenario, several coupling methods, identical traces.
+"""``pspm compare``'s parts: one scenario, several coupling methods, identical traces.
 
 Every method runs the same robots, gains, servo and packet rates, operator script, walls and the
 same channel realisation (the schedules depend only on the config's seed and network keys, never
-on the method: ``sim.model.schedules``).  ``compare`` resolves and validates every method's
-config first (bad input: one ``ConfigError`` line, nothing written), then simulates each, times
-its compiled loop, and writes ``DIR/METHOD/`` (the run contract with ``"method"``),
-``DIR/compare.csv``, ``DIR/compare.md`` and ``DIR/compare.png``.  The driver behind ``pspm
-compare`` and the comparison section of ``pspm reproduce``; may import every layer below it.
+on the method: ``sim.model.schedules``).  ``resolve_methods`` resolves and validates every
+method's config first (bad input: one ``ConfigError`` line, nothing written), ``run_method``
+simulates one and times its compiled loop; ``pspm.api.compare`` runs them and its
+``Comparison.save`` writes ``DIR/METHOD/`` (the run contract with ``"method"``), ``DIR/compare.csv``
+(``write_table_csv``), ``DIR/compare.md`` (``table_markdown``, ``legend_markdown``) and
+``DIR/compare.png``.  Used by ``pspm.api`` (behind
+``pspm compare`` and the comparison section of ``pspm reproduce``) and ``pspm bench``; may import
+every layer below it.
 """
 import time
 from pathlib import Path
@@ -17,22 +20,22 @@ from pspm.coupling import METHODS
 DEFAULT_METHODS = tuple(METHODS)
 
 
-def parse_methods(text):
+def parse_methods(text, *, key="--methods"):
     """'pspm,pd,...' -> tuple of method names (validated: known, no repeats, at least one); None:
-    ``DEFAULT_METHODS``."""
+    ``DEFAULT_METHODS``.  ``key``: the option named by the errors."""
     from pspm.scenarios import ConfigError
 
     if text is None:
         return DEFAULT_METHODS
     names = tuple(m.strip() for m in str(text).split(",") if m.strip())
     if not names:
-        raise ConfigError("--methods: expected a comma-separated list, e.g. pspm,pd,tdpa,wave,tank")
+        raise ConfigError(f"{key}: expected a comma-separated list, e.g. pspm,pd,tdpa,wave,tank")
     for m in names:
         if m not in METHODS:
-            raise ConfigError(f"--methods: unknown method {m!r}; known: {', '.join(METHODS)}")
+            raise ConfigError(f"{key}: unknown method {m!r}; known: {', '.join(METHODS)}")
     dup = sorted({m for m in names if names.count(m) > 1})
     if dup:
-        raise ConfigError(f"--methods: {dup[0]!r} given twice")
+        raise ConfigError(f"{key}: {dup[0]!r} given twice")
     return names
 
 
@@ -86,20 +89,28 @@ def core_time(cfg, method, repeat=3):
 
 def run_method(cfg, method, *, repeat=3):
     """(Result, metrics) of one method: simulated with logs, its core timed, its metrics."""
-    from pspm.analysis import compute_metrics
-    from pspm.analysis.compare import compare_metrics
     from pspm.sim import simulate
 
     res = simulate(cfg, method)
-    dt = core_time(cfg, method, repeat)
-    row = compare_metrics(res, cost_per_tick_us=1e6 * dt / len(res.t))
-    metrics = {"compare": row, "core_seconds": dt, "network": res.network,
+    return res, method_metrics(res, core_time(cfg, method, repeat))
+
+
+def method_metrics(res, core_seconds=None):
+    """The metrics of a run of a named method (summary.json of ``pspm compare``'s ``DIR/METHOD/``):
+    its comparison row, its core time [s] (None: not timed), the network's statistics, the
+    saturated ticks, and PSPM's metrics (pspm, pd) or the method's own totals."""
+    from pspm.analysis import compute_metrics
+    from pspm.analysis.compare import compare_metrics
+
+    cost = None if core_seconds is None else 1e6 * core_seconds / len(res.t)
+    row = compare_metrics(res, cost_per_tick_us=cost)
+    metrics = {"compare": row, "core_seconds": core_seconds, "network": res.network,
                "saturated_ticks1": res.saturated_ticks[0], "saturated_ticks2": res.saturated_ticks[1]}
-    if method in ("pspm", "pd"):
+    if res.method in ("pspm", "pd"):
         metrics.update(compute_metrics(res))
     else:
         metrics["method_totals"] = {k: [float(q) for q in v] for k, v in res.method_log["totals"].items()}
-    return res, metrics
+    return metrics
 
 
 def _fmt(v, unit):
@@ -160,50 +171,3 @@ def legend_markdown():
     from pspm.analysis.compare import COLUMNS
 
     return "\n".join(f"- `{c}`" + (f" [{u}]" if u else "") + f": {doc}" for c, u, doc in COLUMNS[1:])
-
-
-def compare(scenario, out, *, methods=DEFAULT_METHODS, seed=None, overrides=(), plot=True, repeat=3, quiet=False):
-    """Run ``scenario`` with every method of ``methods`` into ``out``; returns (rows, results).
-
-    Parameters
-    ----------
-    scenario : str
-        A shipped scenario name or a TOML path (teleoperation mode).
-    out : path
-        Output directory: ``METHOD/`` per method, ``compare.csv``, ``compare.md``, ``compare.png``.
-    methods : sequence of str
-        Names of ``pspm.coupling.METHODS``.
-    seed : int, optional
-        The network's seed (the same for every method).
-    overrides : sequence
-        ``KEY=VALUE`` items (or (key, value) pairs), as ``pspm run --set``.
-    repeat : int
-        Timed runs of each method's compiled loop (best is reported).
-    """
-    from pspm.sim.output import write_run
-
-    cfgs = resolve_methods(scenario, methods, overrides, seed)   # every config valid before anything is written
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    rows, results = [], {}
-    for m in methods:
-        t0 = time.perf_counter()
-        res, metrics = run_method(cfgs[m], m, repeat=repeat)
-        write_run(res, out / m, metrics)
-        rows.append(metrics["compare"])
-        results[m] = res
-        if not quiet:
-            print(f"  {m:<5} {time.perf_counter() - t0:5.1f} s (core {1e3 * metrics['core_seconds']:.0f} ms)",
-                  flush=True)
-    write_table_csv(out / "compare.csv", rows)
-    cfg0 = next(iter(cfgs.values()))
-    md = [f"# pspm compare: `{cfg0['name']}`", "", cfg0["description"], "",
-          f"{cfg0['duration']:g} s at {cfg0['servo_rate']:g} Hz, seed {cfg0['seed']}, the same channel realisation "
-          "for every method.", "", table_markdown(rows), "", legend_markdown(), ""]
-    if plot:
-        from pspm.plotting import plot_compare
-
-        plot_compare(results, out / "compare.png", title=f"{cfg0['name']}: {', '.join(methods)}")
-        md += ["![compare](compare.png)", ""]
-    (out / "compare.md").write_text("\n".join(md))
-    return rows, results

@@ -1,0 +1,593 @@
+"""pspm's public Python API: a scenario's config, a simulated run as data, its metrics, figure and
+run directory, the coupling methods compared, a run directory read back, one real-time side.
+
+``import pspm`` exposes these names lazily (``pspm/__init__.py``), so that ``import pspm`` and
+``pspm --version`` load nothing heavy.  The commands are a thin layer over it: ``pspm run`` is
+``load_config`` + ``simulate`` + ``Result.save``; ``pspm compare`` is ``compare`` +
+``Comparison.save``.  Every array is in SI units; every option is keyword-only; a bad scenario,
+key, type or value raises ``ConfigError`` (a ``ValueError``) with one line naming the key, an
+unknown table name a ``KeyError`` naming it, a missing optional part ``MissingExtra`` (an
+``ImportError``) naming the extra to install.
+
+May import every layer below the commands (scenarios, sim, analysis, plotting, runtime and the
+comparison's helpers); only ``cli`` and the package's facade import it.
+"""
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+from pspm.extras import MissingExtra
+from pspm.schema import ConfigError
+from pspm.sim.result import Result as _SimResult
+
+__all__ = ["Comparison", "ConfigError", "MissingExtra", "Result", "RunDirectory", "Side", "compare", "load_config",  # noqa: F822 (Side: lazy)
+           "method_names", "read_run", "scenario_names", "simulate"]
+
+
+def __getattr__(name):
+    if name == "Side":         # the runtime (sockets, the wire format's crypto) only when asked for
+        from pspm.runtime.side import Side
+
+        return Side
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+class PandasMissing(MissingExtra):
+    """pandas is not installed (``to_dataframe``)."""
+
+    extra = "pandas"
+
+
+def _pandas():
+    try:
+        import pandas
+    except ImportError:
+        raise PandasMissing("to_dataframe needs pandas: pip install 'pspm[pandas]'") from None
+    return pandas
+
+
+def _overrides(overrides):
+    """``overrides`` as the (key, value) pairs and ``KEY=VALUE`` strings ``resolve`` takes."""
+    if overrides is None:
+        return []
+    if isinstance(overrides, Mapping):
+        return [(str(k), v) for k, v in overrides.items()]
+    if isinstance(overrides, str):
+        return [overrides]
+    return list(overrides)
+
+
+def scenario_names():
+    """The names of the shipped scenarios (``pspm list``).
+
+    Returns
+    -------
+    list of str
+        Sorted names, each a valid first argument of ``load_config``.
+    """
+    from pspm.scenarios import scenario_names as names
+
+    return list(names())
+
+
+def method_names():
+    """The coupling methods ``compare`` and ``simulate`` can run, in the registry's order.
+
+    Returns
+    -------
+    list of str
+        ``["pspm", "pd", "tdpa", "wave", "tank"]`` (``pspm.coupling.METHODS``).
+    """
+    from pspm.coupling import METHODS
+
+    return list(METHODS)
+
+
+def load_config(name_or_path, *, seed=None, overrides=None, method=None):
+    """Resolve and validate a scenario's config.
+
+    Parameters
+    ----------
+    name_or_path : str or path
+        A shipped scenario name (``scenario_names()``) or the path of a TOML file.
+    seed : int, optional
+        Seed of the network's (and the tremor's, the VE's) randomness; default: the scenario's.
+    overrides : mapping or sequence, optional
+        Config keys to set: a mapping ``{"network.delay.max": 1.5}`` of dotted keys to Python
+        values, or ``pspm run --set`` items (``"network.delay.max=1.5"``, a TOML value) or
+        ``(key, value)`` pairs.  Units are SI ([m], [s], [N/m], [J]), as in the config reference.
+    method : str, optional
+        A coupling method of ``method_names()``: the config resolved for it (its own table, e.g.
+        ``tdpa.*``, and its settings: ``pd`` switches PSPM off).  None: a plain run, PSPM (or
+        plain PD with ``pspm.enabled = false``).
+
+    Returns
+    -------
+    dict
+        The resolved config, nested as the config reference's dotted keys (``cfg["network"]["delay"]
+        ["max"]``); ``simulate`` runs it.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the bad key and what is allowed (an unknown scenario, key, type or value).
+    """
+    from pspm.coupling import METHODS
+    from pspm.scenarios import resolve
+
+    ov = _overrides(overrides)
+    if method is None:
+        return resolve(name_or_path, ov, seed=seed)
+    if method not in METHODS:
+        raise ConfigError(f"method: unknown method {method!r}; known: {', '.join(METHODS)}")
+    return resolve(name_or_path, [*ov, *METHODS[method].overrides], seed=seed, method=method)
+
+
+def _method_of(cfg):
+    """The method a config was resolved for (its own table present), else None (a plain run)."""
+    from pspm.coupling import METHODS
+
+    for m in METHODS.values():
+        if m.table is not None and m.table in cfg:
+            return m.name
+    return None
+
+
+class Result(_SimResult):
+    """A simulated run: arrays in SI units, its metrics, its tables, its figure, its run directory.
+
+    The fields are those of ``pspm.sim.result.Result`` (``t`` (N,) [s]; ``servo`` ``x, v, f, tau,
+    y, ybar`` (2, N, n) [m, m/s, N, N, m, m], ``E`` (2, N) [J], ...; ``events``; ``network``;
+    ``packets``; ``ve``), side index 0 the master, 1 the slave.  ``simulate`` and ``compare``
+    return it.
+    """
+
+    @classmethod
+    def of(cls, res, metrics=None):
+        """A ``Result`` of a simulator's ``pspm.sim.result.Result`` (the same arrays, not copied).
+
+        Parameters
+        ----------
+        res : pspm.sim.result.Result
+            A run of ``pspm.sim.simulate``.
+        metrics : dict, optional
+            Its metrics when already computed (``compare``'s, with the core's time); None:
+            computed on first use.
+
+        Returns
+        -------
+        Result
+        """
+        out = cls(**{f.name: getattr(res, f.name) for f in fields(_SimResult)})
+        out._metrics = metrics
+        return out
+
+    @property
+    def metrics(self):
+        """The run's metrics, the ``"metrics"`` of summary.json (``pspm run``'s summary).
+
+        A dict of JSON values: ``passivity_margin`` [J] (>= 0: passive), ``events1``,
+        ``harvest_efficiency1``, ``energy_in_flight_max`` [J], ``network`` (per direction), ...;
+        a run of a method other than pspm or pd: ``compare`` (the comparison's row), its totals.
+        Computed on first use, then kept.
+        """
+        m = getattr(self, "_metrics", None)
+        if m is None:
+            if self.method is None:
+                from pspm.analysis import compute_metrics
+
+                m = compute_metrics(self)
+            else:
+                from pspm.comparison import method_metrics
+
+                m = method_metrics(self)
+            self._metrics = m
+        return m
+
+    def tables(self):
+        """The names of the run's tables, as its run directory's CSV files.
+
+        Returns
+        -------
+        list of str
+            ``"servo"``, ``"events"`` (or the method's own log: ``"tdpa"``, ``"wave"``, ``"tank"``),
+            ``"packets"`` and, in haptic mode, ``"ve"``.
+        """
+        from pspm.coupling import METHODS
+
+        log = METHODS[self.method].log if self.method is not None else None
+        names = ["servo", "events" if log is None else log.removesuffix(".csv")]
+        if self.packets is not None:
+            names.append("packets")
+        if self.ve is not None:
+            names.append("ve")
+        return names
+
+    def table(self, name="servo"):
+        """One of the run's tables as columns, exactly the columns of its CSV file.
+
+        Parameters
+        ----------
+        name : str
+            One of ``tables()``: ``"servo"`` (a row per servo tick: ``t`` [s], ``x1`` [m], ``v1``
+            [m/s], ``f1``, ``tau1`` [N], ``y1``, ``ybar1`` [m], ``E1``, ``ke1`` [J], ``W1`` [J],
+            then side 2; ``x1_0``, ``x1_1``, ... for n > 1 axes), ``"events"`` (a row per PSPM
+            event), ``"packets"`` (a row per packet sent), ``"ve"`` (a row per VE step).
+
+        Returns
+        -------
+        dict of str to ndarray
+            Column name -> array, shape (rows,), in SI units.
+
+        Raises
+        ------
+        KeyError
+            ``name`` is not one of ``tables()`` (the message names it and the known ones).
+        """
+        from pspm.sim import output
+
+        if name not in self.tables():
+            raise KeyError(f"table {name!r}: not in this run; known: {', '.join(self.tables())}")
+        if name == "servo":
+            cols, tab = output.servo_table(self)
+        elif name == "events":
+            cols, tab = output.events_table(self)
+        elif name == "packets":
+            cols, tab = output.packets_table(self.packets)
+        elif name == "ve":
+            cols, tab = output.ve_table(self)
+        else:
+            cols, tab = output.method_log_table(self)
+        return {c: tab[:, j] for j, c in enumerate(cols)}
+
+    def to_dataframe(self, name="servo"):
+        """One of the run's tables as a pandas DataFrame (the ``pandas`` extra).
+
+        Parameters
+        ----------
+        name : str
+            One of ``tables()`` (see ``table``).
+
+        Returns
+        -------
+        pandas.DataFrame
+            A row per servo tick (event, packet, VE step), the columns of the CSV file [SI units].
+
+        Raises
+        ------
+        KeyError
+            An unknown table.
+        MissingExtra
+            pandas is not installed (``pip install 'pspm[pandas]'``).
+        """
+        tab = self.table(name)
+        return _pandas().DataFrame(tab, columns=list(tab))
+
+    def plot(self, *, title=None):
+        """The run's figure: positions, forces, reservoir energies (``pspm run``'s figure.png).
+
+        Parameters
+        ----------
+        title : str, optional
+            Its title (default: the scenario's name and description).
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+            Not attached to pyplot: no display needed; ``fig.savefig(path)`` writes it.
+        """
+        from pspm.plotting import run_figure
+
+        return run_figure(self, title=title)
+
+    def save(self, out, *, plot=True):
+        """Write the run directory of ``pspm run`` (the same files, byte for byte).
+
+        Parameters
+        ----------
+        out : str or path
+            The directory (created): summary.json, servo.csv, events.csv (or the method's own log),
+            packets.csv, ve.csv (haptic mode) and, with ``plot``, figure.png.
+        plot : bool
+            Write figure.png.
+
+        Returns
+        -------
+        pathlib.Path
+            ``out``.
+        """
+        from pspm.sim.output import write_run
+
+        out = Path(out)
+        write_run(self, out, self.metrics)
+        if plot:
+            from pspm.plotting import plot_run
+
+            plot_run(self, out / "figure.png")
+        return out
+
+
+def simulate(cfg, *, method=None):
+    """Simulate a resolved config.
+
+    Parameters
+    ----------
+    cfg : dict
+        A config of ``load_config``.
+    method : str, optional
+        The coupling method (``method_names()``); default: the one ``cfg`` was resolved for by
+        ``load_config(..., method=...)``, else a plain run (PSPM, or plain PD with
+        ``pspm.enabled = false``).
+
+    Returns
+    -------
+    Result
+        The run: ``t`` (N,) [s], ``servo["x"]`` (2, N, n) [m], ... (arrays in SI units).
+
+    Raises
+    ------
+    ConfigError
+        ``cfg`` cannot be simulated (the live runtime's mouse operator; a method the config was
+        not resolved for).
+    """
+    from pspm.sim import simulate as sim_simulate
+
+    if not isinstance(cfg, Mapping) or "mode" not in cfg:
+        raise ConfigError(f"cfg: a resolved config (pspm.load_config), got {type(cfg).__name__}")
+    if cfg["operator"]["mode"] == "mouse":
+        raise ConfigError("operator.mode: 'mouse' is for the live runtime (pspm teleop/side --dashboard); the "
+                          "simulator plays operator.phases ('script')")
+    method = _method_of(cfg) if method is None else method
+    return Result.of(sim_simulate(cfg, method))
+
+
+@dataclass
+class Comparison:
+    """The coupling methods run on one scenario with identical traces (``pspm compare``).
+
+    Attributes
+    ----------
+    config : dict
+        The first method's resolved config (the scenario's robots, operator, network).
+    methods : tuple of str
+        The methods, in the order run.
+    rows : list of dict
+        A row per method of ``compare.csv`` (``pspm.analysis.compare.COLUMNS``, SI units: the
+        passivity margin [J], tracking errors [m], the operator's force error [N], the core's
+        cost per tick [us]; None: undefined).
+    results : dict of str to Result
+        Each method's run (its ``metrics`` those of ``DIR/METHOD/summary.json``).
+    """
+
+    config: dict
+    methods: tuple
+    rows: list
+    results: dict = field(repr=False)
+
+    def table(self):
+        """The comparison as ``pspm compare`` prints it.
+
+        Returns
+        -------
+        str
+            A Markdown table, a row per method, in display units (mm, mJ, us).
+        """
+        from pspm.comparison import table_markdown
+
+        return table_markdown(self.rows)
+
+    def to_dataframe(self):
+        """The rows as a pandas DataFrame indexed by method (the ``pandas`` extra).
+
+        Returns
+        -------
+        pandas.DataFrame
+            The columns of ``compare.csv`` [SI units].
+        """
+        from pspm.analysis.compare import COLUMNS
+
+        pd = _pandas()
+        return pd.DataFrame([{c: r[c] for c, _, _ in COLUMNS} for r in self.rows]).set_index("method")
+
+    def plot(self, *, title=None):
+        """The methods overlaid (``compare.png``): positions, the operator's force, storage.
+
+        Parameters
+        ----------
+        title : str, optional
+            Its title (default: the scenario and the methods).
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from pspm.plotting import compare_figure
+
+        return compare_figure(self.results, title=title or f"{self.config['name']}: {', '.join(self.methods)}")
+
+    def save(self, out, *, plot=True):
+        """Write ``pspm compare``'s directory: ``METHOD/`` run directories, ``compare.csv``,
+        ``compare.md`` and, with ``plot``, ``compare.png``.
+
+        Parameters
+        ----------
+        out : str or path
+            The directory (created).
+        plot : bool
+            Write compare.png (and link it from compare.md).
+
+        Returns
+        -------
+        pathlib.Path
+            ``out``.
+        """
+        from pspm.comparison import legend_markdown, write_table_csv
+
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        for m in self.methods:
+            self.results[m].save(out / m, plot=False)
+        write_table_csv(out / "compare.csv", self.rows)
+        c = self.config
+        md = [f"# pspm compare: `{c['name']}`", "", c["description"], "",
+              f"{c['duration']:g} s at {c['servo_rate']:g} Hz, seed {c['seed']}, the same channel realisation "
+              "for every method.", "", self.table(), "", legend_markdown(), ""]
+        if plot:
+            self.plot().savefig(out / "compare.png", dpi=110)
+            md += ["![compare](compare.png)", ""]
+        (out / "compare.md").write_text("\n".join(md))
+        return out
+
+
+def compare(scenario, *, methods=None, seed=None, overrides=None, repeat=3, progress=None):
+    """Run one teleoperation scenario with several coupling methods on identical traces.
+
+    Every method gets the same robots, gains, operator script, walls and channel realisation;
+    every config is validated before anything runs.
+
+    Parameters
+    ----------
+    scenario : str or path
+        A shipped scenario name or a TOML path (``mode = "teleop"``).
+    methods : sequence of str, optional
+        Names of ``method_names()`` (default: all of them).
+    seed : int, optional
+        The network's seed, the same for every method.
+    overrides : mapping or sequence, optional
+        As ``load_config``'s; a method's own key (``tdpa.reflection``) goes to that method alone.
+    repeat : int
+        Timed runs of each method's compiled loop, without logs (the best is reported as
+        ``cost_per_tick_us`` [us]).
+    progress : callable, optional
+        Called as ``progress(method, result)`` after each method's run.
+
+    Returns
+    -------
+    Comparison
+        Its ``rows`` are the table of ``pspm compare`` as data.
+
+    Raises
+    ------
+    ConfigError
+        A bad scenario, method, key or value (one line), or a haptic-mode scenario.
+    """
+    from pspm.comparison import DEFAULT_METHODS, parse_methods, resolve_methods, run_method
+
+    if methods is None:
+        methods = DEFAULT_METHODS
+    else:
+        methods = parse_methods(methods if isinstance(methods, str) else ",".join(methods), key="methods")
+    cfgs = resolve_methods(scenario, methods, _overrides(overrides), seed)
+    results = {}
+    for m in methods:
+        res, metrics = run_method(cfgs[m], m, repeat=repeat)
+        results[m] = Result.of(res, metrics)
+        if progress is not None:
+            progress(m, results[m])
+    return Comparison(config=cfgs[methods[0]], methods=tuple(methods),
+                      rows=[results[m].metrics["compare"] for m in methods], results=results)
+
+
+@dataclass(frozen=True)
+class RunDirectory:
+    """A run directory read back (``pspm run``, ``pspm compare``'s ``DIR/METHOD``, ``pspm side``,
+    ``pspm teleop``): its summary and its CSV tables.
+
+    Attributes
+    ----------
+    path : pathlib.Path
+        The directory.
+    summary : dict
+        summary.json: ``scenario``, ``config`` (the resolved config), ``metrics``, and
+        ``method`` for a named method's run, ``side`` for one real-time side's.
+    """
+
+    path: Path
+    summary: dict
+
+    @property
+    def config(self):
+        """dict: the resolved config the run was made with."""
+        return self.summary["config"]
+
+    @property
+    def metrics(self):
+        """dict: the run's metrics (``Result.metrics`` of the run that wrote it)."""
+        return self.summary["metrics"]
+
+    def tables(self):
+        """The names of its CSV tables (``"servo"``, ``"events"``, ``"packets"``, ...).
+
+        Returns
+        -------
+        list of str
+            Sorted file names without ``.csv``.
+        """
+        return sorted(p.stem for p in self.path.glob("*.csv"))
+
+    def table(self, name="servo"):
+        """One CSV table as columns.
+
+        Parameters
+        ----------
+        name : str
+            One of ``tables()``.
+
+        Returns
+        -------
+        dict of str to ndarray
+            Column name -> array, shape (rows,), in SI units.
+
+        Raises
+        ------
+        KeyError
+            No such table in the directory.
+        """
+        from pspm.sim.output import read_csv
+
+        if name not in self.tables():
+            raise KeyError(f"table {name!r}: no {name}.csv in {self.path}; known: {', '.join(self.tables())}")
+        return read_csv(self.path / f"{name}.csv")
+
+    def to_dataframe(self, name="servo"):
+        """One CSV table as a pandas DataFrame (the ``pandas`` extra).
+
+        Parameters
+        ----------
+        name : str
+            One of ``tables()``.
+
+        Returns
+        -------
+        pandas.DataFrame
+        """
+        tab = self.table(name)
+        return _pandas().DataFrame(tab, columns=list(tab))
+
+
+def read_run(path):
+    """Read a run directory back.
+
+    Parameters
+    ----------
+    path : str or path
+        A directory written by ``Result.save``, ``pspm run``, ``pspm compare`` (one of its
+        methods), ``pspm side`` or ``pspm teleop``.
+
+    Returns
+    -------
+    RunDirectory
+
+    Raises
+    ------
+    FileNotFoundError
+        ``path`` holds no summary.json.
+    """
+    import json
+
+    path = Path(path)
+    f = path / "summary.json"
+    if not f.is_file():
+        raise FileNotFoundError(f"{os.fspath(path)}: not a run directory (no summary.json)")
+    return RunDirectory(path=path, summary=json.loads(f.read_text()))
