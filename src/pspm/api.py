@@ -137,10 +137,48 @@ def _method_of(cfg):
 class Result(_SimResult):
     """A simulated run: arrays in SI units, its metrics, its tables, its figure, its run directory.
 
-    The fields are those of ``pspm.sim.result.Result`` (``t`` (N,) [s]; ``servo`` ``x, v, f, tau,
-    y, ybar`` (2, N, n) [m, m/s, N, N, m, m], ``E`` (2, N) [J], ...; ``events``; ``network``;
-    ``packets``; ``ve``), side index 0 the master, 1 the slave.  ``simulate`` and ``compare``
-    return it.
+    ``simulate`` and ``compare`` return it.  Its fields are the simulator's
+    (``pspm.sim.result.Result``, which has the details); side index 0 is the master, 1 the slave;
+    N servo ticks, n axes (``dof``).
+
+    Attributes
+    ----------
+    config : dict
+        The resolved config.
+    t : ndarray, shape (N,)
+        Servo tick times [s].
+    servo : dict of ndarray
+        ``x, v, f, tau, y, ybar`` shape (2, N, n) [m, m/s, N, N, m, m] (x, v the true state, f the
+        external force, tau the commanded control (2), y, ybar the received and the modulated
+        set-positions); ``xr, vr`` (2, N, n) what each controller read [m, m/s]; ``E, ke, W, S,
+        Nin, Nout`` shape (2, N) [J] (the reservoir, kinetic energy, cumulative port work, the
+        controller's storage, the energy credited from and handed to the network).
+    events : list of dict
+        Per side, a row per PSPM event: ``k`` (m,), ``t`` [s], ``E_prev, dEy, Dmin_prev, dP, E,
+        dEx, dEd, Dmin_range, Dmin_samples, D, Dmin_held, charge, debt`` (m,) [J], ``x, y,
+        ybar_prev, ybar`` (m, n) [m].
+    network : dict
+        Per direction ``"1->2"``, ``"2->1"``: sent, arrived, accepted, stale, duplicates, lost,
+        accepted_fraction, mean_accepted_interval [s].
+    saturated_ticks : list of int
+        Per side, the servo ticks at which its actuator saturated.
+    sent_dE : ndarray, shape (2, n_sent)
+        The energy each packet sent carried [J].
+    dissipation_sums : ndarray, shape (2, 3)
+        Per side, the sums of D_min (range), D_min (samples) and D over all events [J].
+    ve : dict or None
+        Haptic mode: the virtual environment per VE step (``ve.csv``'s columns).
+    packets : dict or None
+        A row per packet sent: ``side``, ``seq``, ``t_send`` [s], ``dE`` [J], ``arrivals``,
+        ``t_arrival`` [s] (``packets.csv``).
+    accounting : ndarray, shape (2, 4)
+        Per side: the held control's dissipation, the charge paid, the largest and the final
+        unpaid debt [J].
+    method : str or None
+        The coupling method when one was named (``compare``, ``simulate(..., method=...)``);
+        None: a plain run (PSPM, or PD with ``pspm.enabled = false``).
+    method_log : dict or None
+        TDPA, wave, tank: the method's own per-tick log.
     """
 
     @classmethod
