@@ -9,8 +9,9 @@ key, type or value raises ``ConfigError`` (a ``ValueError``) with one line namin
 unknown table name a ``KeyError`` naming it, a missing optional part ``MissingExtra`` (an
 ``ImportError``) naming the extra to install.
 
-May import every layer below the commands (scenarios, sim, analysis, plotting, runtime and the
-comparison's helpers); only ``cli`` and the package's facade import it.
+May import every layer below the commands (scenarios, sim, analysis, plotting, runtime) and the
+comparison's helpers (``pspm.comparison``); imported by the commands (``runner``, ``reproduce``,
+``cli``) and the package's facade.
 """
 import os
 from collections.abc import Mapping

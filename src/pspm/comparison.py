@@ -16,6 +16,8 @@ from pathlib import Path
 
 from pspm.coupling import METHODS
 
+__all__ = ["DEFAULT_METHODS", "core_time", "legend_markdown", "method_metrics", "parse_methods", "resolve_methods",
+           "run_method", "table_markdown", "write_table_csv"]
 #: every method of the registry, in its order
 DEFAULT_METHODS = tuple(METHODS)
 
@@ -168,6 +170,7 @@ def write_table_csv(path, rows):
 
 
 def legend_markdown():
+    """The Markdown list of the comparison's columns, each with its unit and meaning."""
     from pspm.analysis.compare import COLUMNS
 
     return "\n".join(f"- `{c}`" + (f" [{u}]" if u else "") + f": {doc}" for c, u, doc in COLUMNS[1:])

@@ -1,7 +1,7 @@
 """The one exception for an optional part of pspm that is not installed: ``MissingExtra``.
 
 Each optional part (``mujoco``, ``dashboard``, ``sweep``, ``openhaptics``, ``forcedimension``,
-``mcap``, ``foxglove``) raises it, or a
+``mcap``, ``foxglove``, ``pandas``) raises it, or a
 subclass kept under its old name, with a one-line message that names the extra to install
 (``pip install 'pspm[EXTRA]'``); ``pspm`` prints that line and exits with 2.  May import
 nothing of pspm.

@@ -1,7 +1,10 @@
 """One scenario run from name to run directory: resolve, simulate, analyse, write, plot.
 
-The driver behind ``pspm run`` and ``pspm reproduce``; may import every layer below it.
+The driver behind ``pspm run`` and ``pspm reproduce``, over the public API (``pspm.api``); may
+import every layer below it.
 """
+
+__all__ = ["format_summary", "run_scenario"]
 
 
 def format_summary(m):
