@@ -98,3 +98,13 @@ def test_the_readme_is_short_and_keeps_the_set_up_commands():
     # every link of the README into docs/ names a page that exists
     for target in re.findall(r"\]\((docs/[^)#]+)", readme):
         assert (ROOT / target).is_file(), target
+
+
+def test_the_readme_s_python_example_runs(tmp_path, monkeypatch, capsys):
+    readme = (ROOT / "README.md").read_text()
+    (code,) = re.findall(r"```python\n(.*?)```", readme, re.S)
+    assert len(code.strip().splitlines()) <= 6                 # import + five lines
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, "README.md", "exec"), {})
+    assert float(capsys.readouterr().out) >= 0.0               # the passivity margin [J]
+    assert (tmp_path / "runs" / "contact" / "summary.json").is_file()
