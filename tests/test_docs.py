@@ -106,5 +106,5 @@ def test_the_readme_s_python_example_runs(tmp_path, monkeypatch, capsys):
     assert len(code.strip().splitlines()) <= 6                 # import + five lines
     monkeypatch.chdir(tmp_path)
     exec(compile(code, "README.md", "exec"), {})
-    assert float(capsys.readouterr().out) >= 0.0               # the passivity margin [J]
+    assert capsys.readouterr().out.strip() == "True"           # passive over every window
     assert (tmp_path / "runs" / "contact" / "summary.json").is_file()
