@@ -1,4 +1,4 @@
-"""Wire format 2 and its sessions: the layout against the spec (an independent ChaCha20-Poly1305
+"""Wire format 3 and its sessions: the layout against the spec (an independent ChaCha20-Poly1305
 open), the handshake, a receive path that never raises and never accepts a forged, altered,
 replayed or reflected datagram, the rejection reasons of authenticated but bad values, the
 replay window, the receiver rule (energy credited once per (session, seq)), key handling, the
@@ -83,7 +83,7 @@ def test_data_layout_matches_spec():
     a, b = pair(dof=2)
     d = a.seal(1.25, (0.5, -0.25), 0.125)
     assert len(d) == data_size(2) == 8 + 8 + 8 + (1 + 2 + 1) * 8 + 16
-    assert d[:8] == b"PSPM\x02\x03\x02\x00"
+    assert d[:8] == b"PSPM\x03\x03\x02\x00"
     assert struct.unpack_from("<Q", d, 8)[0] == a.session
     seq = struct.unpack_from("<Q", d, 16)[0]
     assert seq == 1                                   # the pair's confirming packet was 0
@@ -100,9 +100,9 @@ def test_handshake_sizes_no_amplification():
     a = Transport(KEY, initiator=True, prologue=PRO, dof=1)
     b = Transport(KEY, initiator=False, prologue=PRO, dof=1)
     hello = a.poll(0.0)[0]
-    assert len(hello) == HELLO_SIZE == 80 and hello[:8] == b"PSPM\x02\x01\x01\x00"
+    assert len(hello) == HELLO_SIZE == 104 and hello[:8] == b"PSPM\x03\x01\x01\x00"
     reply = b.receive(hello, 0.0)[2]
-    assert len(reply) == REPLY_SIZE == 64 <= len(hello) and reply[:8] == b"PSPM\x02\x02\x01\x00"
+    assert len(reply) == REPLY_SIZE == 80 <= len(hello) and reply[:8] == b"PSPM\x03\x02\x01\x00"
     assert reply[8:16] == hello[8:16]                  # the sid answered
 
 
@@ -133,8 +133,9 @@ def live_pair():
     return pair()
 
 
-PRE_AUTH = ("short", "long", "magic", "version", "type", "dof", "reserved", "role", "session", "duplicate", "old",
-            "rate")
+#: ``range`` too: a sequence number >= 2**63 is refused before the replay window (and the tag)
+PRE_AUTH = ("short", "long", "magic", "version", "type", "dof", "reserved", "role", "session", "mac", "range",
+            "duplicate", "old", "rate", "budget")
 
 
 @settings(max_examples=300, deadline=None)
@@ -151,6 +152,7 @@ def test_random_bytes_never_raise_never_accepted(live_pair, data):
 def test_right_header_live_session_random_ciphertext_fails_auth(live_pair, rest, seq):
     a, b = live_pair
     data = wire.header(wire.DATA, 1, b.session) + struct.pack("<Q", seq + 10 ** 6) + rest[8:]
+    b._fail_tokens = session_mod.AUTH_FAIL_BURST     # within the failed-decryption budget
     assert check(b, data)[0] == "auth"
 
 
@@ -194,10 +196,12 @@ def test_wrong_key_or_other_scenario_never_handshakes():
     a = Transport(KEY, initiator=True, prologue=PRO, dof=1)
     hello = a.poll(0.0)[0]
     other = wire.prologue(resolve("teleop-demo", ["slave.K=60"]))
-    for b in (Transport(os.urandom(32), initiator=False, prologue=PRO, dof=1),
-              Transport(INSECURE_KEY, initiator=False, prologue=PRO, dof=1),
-              Transport(KEY, initiator=False, prologue=other, dof=1)):
-        assert b.receive(hello, 0.0) == ("auth", None, None)
+    # another key: the MAC fails (nothing else is tried); the same key, another scenario: the
+    # MAC passes, the Noise read (the prologue) fails
+    for b, why in ((Transport(os.urandom(32), initiator=False, prologue=PRO, dof=1), "mac"),
+                   (Transport(INSECURE_KEY, initiator=False, prologue=PRO, dof=1), "mac"),
+                   (Transport(KEY, initiator=False, prologue=other, dof=1), "auth")):
+        assert b.receive(hello, 0.0) == (why, None, None)
         assert b.stats()["pending"] == 0
 
 
@@ -288,7 +292,7 @@ def test_recorded_handshake_and_data_of_an_earlier_session():
     fresh = Transport(KEY, initiator=False, prologue=PRO, dof=1)
     replies = []
     for i, d in enumerate(capture * 3):
-        why, pkt, reply = fresh.receive(d, 100.0 + i)
+        why, pkt, reply = fresh.receive(d, 100.0 + 0.01 * i)     # within session_mod.FORGET
         assert pkt is None
         if reply is not None:
             replies.append(reply)
@@ -329,10 +333,10 @@ def test_initiator_retries_and_restarts_after_idle():
 def test_forged_reply_does_not_make_a_session():
     a = Transport(KEY, initiator=True, prologue=PRO, dof=1)
     h = a.poll(0.0)[0]
-    forged = wire.header(wire.REPLY, 1, struct.unpack_from("<Q", h, 8)[0]) + os.urandom(48)
-    assert a.receive(forged, 0.0)[0] == "auth" and a.session is None
+    forged = wire.header(wire.REPLY, 1, struct.unpack_from("<Q", h, 8)[0]) + os.urandom(64)
+    assert a.receive(forged, 0.0)[0] == "mac" and a.session is None
     other = Transport(os.urandom(32), initiator=False, prologue=PRO, dof=1)
-    assert other.receive(h, 0.0)[0] == "auth"
+    assert other.receive(h, 0.0)[0] == "mac"
     assert a.seal(0.0, (0.0,), 0.0) is None             # nothing is sent without a session
 
 
@@ -667,3 +671,119 @@ def test_crypto_costs():
     res = crypto_costs(n=200, n_handshakes=5)
     for k in ("seal_us", "open_us", "handshake_us", "hello_replay_us"):
         assert 0 < res[k] < math.inf, k
+
+
+# --- issue 23: the door stays open, a forged reply changes nothing, the window holds -----------
+
+def test_junk_hellos_never_reach_the_rate_limit():
+    """Hellos without the key (junk, or another key's) are dropped on their MAC, before the rate
+    limit: 1,000 of them in one instant leave every token for the genuine hello right after."""
+    b = Transport(KEY, initiator=False, prologue=PRO, dof=1)
+    stranger = Transport(os.urandom(32), initiator=True, prologue=PRO, dof=1)
+    junk = [wire.header(wire.HELLO, 1, i) + os.urandom(HELLO_SIZE - 16) for i in range(500)]
+    junk += [stranger.poll(float(i))[0] for i in range(500)]
+    assert {b.receive(h, 0.0)[0] for h in junk} == {"mac"}
+    a = Transport(KEY, initiator=True, prologue=PRO, dof=1)
+    why, _, reply = b.receive(a.poll(0.0)[0], 0.0)
+    assert why == "handshake" and a.receive(reply, 0.0)[0] == "handshake"
+
+
+def test_replayed_hello_is_refused_on_its_stamp_before_the_rate_limit():
+    """Copies of a taken hello cost a MAC and a comparison: the rate limit's tokens stay."""
+    b = Transport(KEY, initiator=False, prologue=PRO, dof=1)
+    a = Transport(KEY, initiator=True, prologue=PRO, dof=1, wall_ns=Wall())
+    h = a.poll(0.0)[0]
+    assert b.receive(h, 0.0)[0] == "handshake"
+    assert {b.receive(h, 0.0)[0] for _ in range(1000)} == {"hello_replay"}
+    assert b.receive(a.poll(2.0)[0], 0.0)[0] == "handshake"         # the next genuine one: taken
+    # a stamp altered in clear fails the MAC; under a recomputed MAC (a key holder) it must
+    # match the sealed one
+    h3 = bytearray(a.poll(4.0)[0])
+    h3[16] ^= 1
+    assert b.receive(bytes(h3), 0.0)[0] == "mac"
+    body = bytes(h3[:-wire.MAC_SIZE])
+    assert b.receive(body + wire.mac(wire.mac_key(wire.noise_psk(KEY)), body), 0.0)[0] == "auth"
+
+
+def test_a_forged_reply_leaves_the_pending_handshake_as_it_was():
+    """A reply under a valid MAC (a key holder) that fails the Noise read, or one with a bad MAC,
+    aimed at the pending hello's session id: the genuine reply after it still completes."""
+    a = Transport(KEY, initiator=True, prologue=PRO, dof=1)
+    b = Transport(KEY, initiator=False, prologue=PRO, dof=1)
+    h = a.poll(0.0)[0]
+    sid = struct.unpack_from("<Q", h, 8)[0]
+    genuine = b.receive(h, 0.0)[2]
+    mk = wire.mac_key(wire.noise_psk(KEY))
+    for _ in range(5):
+        body = wire.header(wire.REPLY, 1, sid) + os.urandom(48)
+        assert a.receive(body + wire.mac(mk, body), 0.0)[0] == "auth"
+        assert a.receive(body + os.urandom(16), 0.0)[0] == "mac"
+        flipped = bytearray(genuine)
+        flipped[20] ^= 0x40
+        body = bytes(flipped[:-16])
+        assert a.receive(body + wire.mac(mk, body), 0.0)[0] == "auth"
+    assert a.stats()["pending"] == 1 and a.session is None
+    assert a.receive(genuine, 0.0)[0] == "handshake" and a.session == sid
+    assert b.receive(a.seal(0.0, (0.0,), 0.0), 0.0)[0] == "ok" and b.session == sid
+
+
+def test_seq_out_of_range_never_moves_the_replay_window():
+    """A key holder's seq of 2**64 - 1 (or 2**63) is refused as ``range`` before the window moves:
+    the direction keeps working."""
+    a, b = pair()
+    high = b.live.window.high
+    for seq in (2 ** 64 - 1, 2 ** 63):
+        ad = wire.header(wire.DATA, 1, a.session) + struct.pack("<Q", seq)
+        plain = struct.pack("<ddd", 0.0, 0.0, 0.0)
+        d = ad + ChaCha20Poly1305(a.live.tx_key).encrypt(wire.nonce(seq), plain, ad)
+        assert b.receive(d, 0.0)[0] == "range"
+    assert b.live.window.high == high
+    assert b.receive(a.seal(0.0, (0.01,), 0.0), 0.0)[0] == "ok"
+
+
+def test_failed_decryptions_are_budgeted_before_decryption(monkeypatch):
+    """Forgeries with the live session id and fresh sequence numbers: at most
+    ``AUTH_FAIL_BURST`` + ``AUTH_FAIL_RATE`` x t decryptions fail in t seconds; the rest are
+    refused as ``budget`` without being decrypted.  The budget refills: genuine data passes
+    afterwards (and genuine data never spends it)."""
+    a, b = pair()
+    opened = []
+    real_open = wire.DataCipher.open
+    monkeypatch.setattr(wire.DataCipher, "open", lambda *args, **kw: (opened.append(1), real_open(*args, **kw))[1])
+    for t in (1.0, 1.5):
+        for i in range(1000):
+            d = wire.header(wire.DATA, 1, b.session) + struct.pack("<Q", 10 ** 6 + i) + os.urandom(24 + 16)
+            assert b.receive(d, t)[0] in ("auth", "budget")
+    assert len(opened) <= session_mod.AUTH_FAIL_BURST + 0.5 * session_mod.AUTH_FAIL_RATE + 1
+    assert b.receive(a.seal(0.0, (0.0,), 0.0), 1.5 + 1.0)[0] == "ok"
+    for i in range(100):                                 # genuine traffic never spends it
+        assert b.receive(a.seal(0.0, (0.0,), 0.0), 3.0)[0] == "ok"
+
+
+def test_a_restarted_master_whose_clock_moved_back_is_taken_after_forget():
+    """A master an hour ahead, restarted with the right clock: refused as a replay while the
+    slave heard its old life within ``FORGET`` s, taken once it has been silent that long."""
+    hour = 3600 * 10 ** 9
+    b = Transport(KEY, initiator=False, prologue=PRO, dof=1)
+    ahead = Transport(KEY, initiator=True, prologue=PRO, dof=1, wall_ns=Wall(10 ** 18 + hour))
+    ahead.receive(b.receive(ahead.poll(0.0)[0], 0.0)[2], 0.0)
+    assert b.receive(ahead.seal(0.0, (0.0,), 0.0), 1.0)[0] == "ok"
+    right = Transport(KEY, initiator=True, prologue=PRO, dof=1, wall_ns=Wall(10 ** 18))
+    assert b.receive(right.poll(2.0)[0], 2.0)[0] == "hello_replay"
+    assert b.receive(right.poll(1.0 + session_mod.FORGET - 1.0)[0], 1.0 + session_mod.FORGET - 1.0)[0] \
+        == "hello_replay"
+    t = 1.0 + session_mod.FORGET
+    why, _, reply = b.receive(right.poll(t)[0], t)
+    assert why == "handshake" and right.receive(reply, t)[0] == "handshake"
+    assert b.receive(right.seal(t, (0.0,), 0.0), t)[0] == "ok" and b.session == right.session
+
+
+def test_key_file_over_64_kib_is_refused(tmp_path):
+    p = tmp_path / "big.key"
+    p.write_text(os.urandom(32).hex() + "\n" + "0" * (1 << 16))
+    os.chmod(p, 0o600)
+    with pytest.raises(ValueError, match=r"--key-file .*larger than 65536 bytes") as e:
+        load_key(str(p), {})
+    assert "\n" not in str(e.value)
+    p.write_text("ab" * (1 << 15))                       # exactly 64 KiB of hex: read whole
+    assert len(load_key(str(p), {})) == 1 << 15

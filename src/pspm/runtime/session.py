@@ -1,34 +1,53 @@
-"""The handshake and the sessions of wire format 2: pure (no socket, no clock of its own).
+"""The handshake and the sessions of wire format 3: pure (no socket, no clock of its own).
 
 The master is the initiator, the slave the responder (the Noise prologue says so, see
 ``wire.prologue``):
 
-1. The initiator sends a ``hello`` (Noise message 1, sealed under the pre-shared key: its
-   payload holds the proposed session id and the initiator's wall clock [ns], strictly
-   increasing).  It repeats with a fresh hello every ``RETRY`` s while it has no session, or
-   while no authenticated datagram has come for ``IDLE`` s (a peer that restarted).
-2. The responder reads a hello only within its rate (``HELLO_RATE``) and takes it only if it is
-   newer than every hello taken before: a recorded hello is refused with no reply at all.  A
-   fresh one gets one ``reply`` (Noise message 2, never larger than the hello: no
-   amplification) and becomes a *pending* handshake; nothing else changes.
-3. The initiator reads the reply of one of its pending hellos: the handshake is complete, its
-   keys (one per direction) make the new live session at once.
+1. The initiator sends a ``hello``: its wall clock [ns] in clear (the freshness stamp, strictly
+   increasing), Noise message 1 sealed under the pre-shared key (its payload: the proposed
+   session id and the same stamp), and a MAC over all of it keyed from the pre-shared key
+   (``wire.mac``, WireGuard's mac1).  It repeats with a fresh hello every ``RETRY`` s while it
+   has no session, or while no authenticated datagram has come for ``IDLE`` s (a peer that
+   restarted).
+2. The responder checks, cheapest first and before anything costs state: the MAC (a junk hello
+   is dropped for one keyed BLAKE2s, whatever the rate: it never reaches the rate limit), the
+   stamp under it (not newer than every hello taken: a recording, dropped with no reply), then
+   the hello rate (``HELLO_RATE``), and only then the Noise read (the Diffie-Hellman).  So only
+   the key holder's fresh hellos ever cost a token of the rate limit: junk hellos at any rate
+   cannot lock the door.  A fresh one gets one ``reply`` (Noise message 2 and its MAC, never
+   larger than the hello: no amplification) and becomes a *pending* handshake.  There is no
+   cookie round trip: a side's socket is connected, so every datagram it reads claims the
+   peer's address, and a cookie bound to that address would be the same for the attacker.
+3. The initiator checks the reply's MAC, then reads it on a fresh copy of its pending
+   handshake (rebuilt from the ephemeral key it keeps): a reply that fails leaves the pending
+   handshake exactly as it was, so a forged reply changes nothing.  A good one completes the
+   handshake: its keys (one per direction) make the new live session at once.
 4. The responder's pending handshake becomes its live session only when a data datagram sealed
    under the new keys arrives.  So a session is replaced only through a completed handshake,
    and no datagram anybody recorded can start one.
 
-Data datagrams are checked, in this order: header, session id (live, previous or pending),
-the sliding replay window (``ReplayWindow``: before any decryption), the AEAD tag, the values.
+Data datagrams are checked, in this order: header, session id (live, previous or pending), the
+sequence number's range, the sliding replay window (``ReplayWindow``: before any decryption),
+the decryption budget (``AUTH_FAIL_RATE``: a flood of forgeries that carry the live session id
+costs at most that many failed decryptions a second), the AEAD tag, the values.
 The session replaced last stays as ``previous`` to receive what was in flight (the receiver
 rule credits it once, never takes its positions); older ones are forgotten (their datagrams
 are ``session`` rejects).
 
+A restarted master whose wall clock moved back (it ran ahead before) sends stamps older than the
+newest the slave took: they are refused as ``hello_replay`` until the slave has heard nothing
+authenticated for ``FORGET`` s, after which the slave forgets its newest stamp and takes the
+next hello that passes the MAC (restarting the slave forgets it at once).
+
 May import pspm.runtime.wire (and ``noise``).
 """
 import time
+import warnings
 from collections import OrderedDict
 
-from noise.connection import NoiseConnection
+from cryptography.hazmat.primitives import serialization
+from cryptography.hazmat.primitives.asymmetric.x25519 import X25519PrivateKey
+from noise.connection import Keypair, NoiseConnection
 
 from pspm.runtime import wire
 
@@ -40,6 +59,14 @@ IDLE = 1.5
 #: costs at most this many Noise reads
 HELLO_RATE = 20.0
 HELLO_BURST = 5.0
+#: [s] without an authenticated datagram after which the responder forgets the newest hello
+#: stamp it took, so that a restarted master whose clock moved back is taken again
+FORGET = 30.0
+#: failed decryptions of data datagrams allowed per second (a token bucket of
+#: ``AUTH_FAIL_BURST``): beyond it, a data datagram that passed the cheap checks is refused as
+#: ``budget`` before its decryption.  Genuine traffic never fails one.
+AUTH_FAIL_RATE = 2000.0
+AUTH_FAIL_BURST = 8.0
 #: handshakes a responder (or an initiator) keeps waiting for their completion
 PENDING_MAX = 4
 #: sequence numbers remembered per session and direction (20 s of packets at 200 per second;
@@ -97,7 +124,7 @@ class Session:
         self.next_seq = 0
 
 
-def _noise(psk, prologue, initiator):
+def _noise(psk, prologue, initiator, ephemeral=None):
     c = NoiseConnection.from_name(wire.NOISE_NAME)
     if initiator:
         c.set_as_initiator()
@@ -105,8 +132,32 @@ def _noise(psk, prologue, initiator):
         c.set_as_responder()
     c.set_psks(psk=psk)
     c.set_prologue(prologue)
-    c.start_handshake()
+    if ephemeral is not None:
+        # the initiator's own ephemeral key, kept to rebuild its handshake for each reply read
+        # (the library warns that a preset ephemeral is for tests: here it is never reused for
+        # another hello, only to redo the same one)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            c.set_keypair_from_private_bytes(Keypair.EPHEMERAL, ephemeral)
+            c.start_handshake()
+    else:
+        c.start_handshake()
     return c
+
+
+def _new_ephemeral():
+    return X25519PrivateKey.generate().private_bytes(serialization.Encoding.Raw, serialization.PrivateFormat.Raw,
+                                                     serialization.NoEncryption())
+
+
+class _Hello:
+    """An initiator's pending handshake: what rebuilds it (its ephemeral private key and the
+    hello's payload), never the Noise state itself, so that reading a reply works on a copy."""
+
+    __slots__ = ("ephemeral", "payload", "t_wall")
+
+    def __init__(self, ephemeral, payload, t_wall):
+        self.ephemeral, self.payload, self.t_wall = ephemeral, payload, t_wall
 
 
 def _keys(conn):
@@ -134,16 +185,17 @@ class Transport:
         Largest accepted |x_i| [m].
     wall_ns : callable
         Wall clock [ns] for the hellos' freshness (injected for tests).
-    retry, idle : float
-        ``RETRY`` and ``IDLE`` [s].
+    retry, idle, forget : float
+        ``RETRY``, ``IDLE`` and ``FORGET`` [s].
     """
 
     def __init__(self, key, *, initiator, prologue, dof, dE_cap=float("inf"), x_limit=float("inf"),
-                 wall_ns=time.time_ns, retry=RETRY, idle=IDLE):
+                 wall_ns=time.time_ns, retry=RETRY, idle=IDLE, forget=FORGET):
         self.psk = wire.noise_psk(bytes(key))
+        self._mac_key = wire.mac_key(self.psk)
         self.initiator, self.prologue, self.dof = bool(initiator), bytes(prologue), int(dof)
         self.dE_cap, self.x_limit = dE_cap, x_limit
-        self._wall, self.retry, self.idle = wall_ns, retry, idle
+        self._wall, self.retry, self.idle, self.forget = wall_ns, retry, idle, forget
         self.live = None              # Session sealing what this side sends
         self.previous = None          # the session replaced last: received from, never sent on
         self._pending = OrderedDict()  # sid -> NoiseConnection (initiator) or Session (responder)
@@ -151,6 +203,8 @@ class Transport:
         self._last_hello = None       # initiator: when it sent its last hello [s]
         self._last_rx = None          # when an authenticated data datagram last arrived [s]
         self._tokens, self._t_tokens = HELLO_BURST, None
+        self._fail_tokens, self._t_fail = AUTH_FAIL_BURST, None
+        self._t_taken = None          # responder: when it last took a hello or authenticated data [s]
         self.sessions = 0             # sessions made live
         self.hellos_sent = self.replies_sent = 0
 
@@ -174,13 +228,14 @@ class Transport:
     def _hello(self):
         sid = wire.new_session_id()
         self._last_t_wall = t_wall = max(int(self._wall()), self._last_t_wall + 1)
-        conn = _noise(self.psk, self.prologue, True)
-        msg = conn.write_message(wire.HELLO_PAYLOAD.pack(sid, t_wall))
-        self._pending[sid] = (conn, t_wall)
+        eph, payload = _new_ephemeral(), wire.HELLO_PAYLOAD.pack(sid, t_wall)
+        msg = _noise(self.psk, self.prologue, True, eph).write_message(payload)
+        self._pending[sid] = _Hello(eph, payload, t_wall)
         while len(self._pending) > PENDING_MAX:
             self._pending.popitem(last=False)
         self.hellos_sent += 1
-        return wire.header(wire.HELLO, self.dof, sid) + msg
+        body = wire.header(wire.HELLO, self.dof, sid) + wire.STAMP.pack(t_wall) + msg
+        return body + wire.mac(self._mac_key, body)
 
     def seal(self, t_send, x, dE):
         """Data datagram of one packet in the live session (its next sequence number), or None
@@ -225,14 +280,19 @@ class Transport:
         if s is None:
             return "session", None, None
         seq = wire.data_seq(data)
+        if seq >= wire.SEQ_LIMIT:             # before the window: a seq of 2**64 - 1 must not move it
+            return "range", None, None
         w = s.window.check(seq)               # before any other work
         if w != "ok":
             return w, None, None
+        if not self._fail_budget(now):
+            return "budget", None, None
         pkt, why = s.rx.open(data, self.dof, dE_cap=self.dE_cap, x_limit=self.x_limit)
         if why == "auth":
+            self._fail_tokens -= 1.0
             return why, None, None
         s.window.add(seq)                     # authenticated: never taken again, whatever its values
-        self._last_rx = now
+        self._last_rx = self._t_taken = now
         if pending:                           # the initiator has the keys: the handshake completed
             self._make_live(s)
             del self._pending[sid]
@@ -246,6 +306,13 @@ class Transport:
         self.live = s
         self.sessions += 1
 
+    def _fail_budget(self, now):
+        """Whether a failed decryption is still within ``AUTH_FAIL_RATE`` (spent by ``_data``)."""
+        if self._t_fail is not None:
+            self._fail_tokens = min(AUTH_FAIL_BURST, self._fail_tokens + (now - self._t_fail) * AUTH_FAIL_RATE)
+        self._t_fail = now
+        return self._fail_tokens >= 1.0
+
     def _rate_ok(self, now):
         if self._t_tokens is not None:
             self._tokens = min(HELLO_BURST, self._tokens + (now - self._t_tokens) * HELLO_RATE)
@@ -256,20 +323,28 @@ class Transport:
         return True
 
     def _on_hello(self, data, sid, now):
+        body = data[:-wire.MAC_SIZE]
+        if not wire.mac_ok(self._mac_key, body, data[-wire.MAC_SIZE:]):
+            return "mac", None, None              # junk: dropped before any state, rate or DH
+        stamp = wire.STAMP.unpack_from(data, wire.HEADER_SIZE)[0]
+        if self._t_taken is not None and now - self._t_taken >= self.forget:
+            self._last_t_wall = 0                 # the peer long silent: take a clock moved back
+        if stamp <= self._last_t_wall:
+            return "hello_replay", None, None     # recorded, or a copy of one taken: no reply
         if not self._rate_ok(now):
             return "rate", None, None
         conn = _noise(self.psk, self.prologue, False)
         try:
-            payload = conn.read_message(data[wire.HEADER_SIZE:])
+            payload = conn.read_message(body[wire.HEADER_SIZE + wire.STAMP.size:])
             p_sid, t_wall = wire.HELLO_PAYLOAD.unpack(payload)
         except Exception:        # noqa: BLE001 - whatever the Noise library raises on hostile bytes
             return "auth", None, None
-        if p_sid != sid:
+        if p_sid != sid or t_wall != stamp:
             return "auth", None, None
-        if t_wall <= self._last_t_wall:
-            return "hello_replay", None, None     # recorded, or a copy of one taken: no reply
         self._last_t_wall = t_wall
+        self._t_taken = now
         reply = wire.header(wire.REPLY, self.dof, sid) + conn.write_message(b"")
+        reply += wire.mac(self._mac_key, reply)
         tx, rx = _keys(conn)
         self._pending[sid] = Session(sid, t_wall, tx, rx)
         while len(self._pending) > PENDING_MAX:
@@ -281,19 +356,21 @@ class Transport:
         entry = self._pending.get(sid)
         if entry is None:
             return "session", None, None
-        conn, t_wall = entry
+        body = data[:-wire.MAC_SIZE]
+        if not wire.mac_ok(self._mac_key, body, data[-wire.MAC_SIZE:]):
+            return "mac", None, None
+        # read on a copy: the hello's handshake rebuilt from its ephemeral key; a failed read
+        # leaves the pending handshake as it was (a forged reply changes nothing)
+        conn = _noise(self.psk, self.prologue, True, entry.ephemeral)
+        conn.write_message(entry.payload)
         try:
-            conn.read_message(data[wire.HEADER_SIZE:])
+            conn.read_message(body[wire.HEADER_SIZE:])
         except Exception:        # noqa: BLE001 - whatever the Noise library raises on hostile bytes
-            # a failed read has moved the handshake's state on: this attempt is void, the next
-            # hello follows after ``retry`` (a forger on the path could as well drop the reply)
-            del self._pending[sid]
             return "auth", None, None
         if not conn.handshake_finished:
-            del self._pending[sid]
             return "auth", None, None
         tx, rx = _keys(conn)
-        self._make_live(Session(sid, t_wall, tx, rx))
+        self._make_live(Session(sid, entry.t_wall, tx, rx))
         self._pending.clear()                 # one handshake completes: the others are void
         return "handshake", None, None
 

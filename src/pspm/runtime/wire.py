@@ -1,21 +1,28 @@
-"""The datagram format between the two sides (version 2), its sealing and opening, and the keys.
+"""The datagram format between the two sides (version 3), its sealing and opening, and the keys.
 
-Wire format, version 2: little-endian, three kinds of datagram, each starting with the same
-8-byte header ``magic b"PSPM", version u8 (= 2), type u8, dof u8, reserved u8 (= 0)`` and a
+Wire format, version 3: little-endian, three kinds of datagram, each starting with the same
+8-byte header ``magic b"PSPM", version u8 (= 3), type u8, dof u8, reserved u8 (= 0)`` and a
 u64 session id ``sid``:
 
-``hello`` (type 1, master -> slave, ``HELLO_SIZE`` = 80 bytes)::
+``hello`` (type 1, master -> slave, ``HELLO_SIZE`` = 104 bytes)::
 
     0   8    header
     8   8    sid proposed by the initiator (random)
-    16  64   Noise message 1 of Noise_NNpsk0_25519_ChaChaPoly_SHA256: ephemeral key (32) and
-             the sealed payload (sid u64, t_wall u64 [ns] of the initiator's wall clock) + tag (16)
+    16  8    stamp: t_wall u64 [ns] of the initiator's wall clock, in clear (under the MAC)
+    24  64   Noise message 1 of Noise_NNpsk0_25519_ChaChaPoly_SHA256: ephemeral key (32) and
+             the sealed payload (sid u64, t_wall u64 [ns], the same as the stamp) + tag (16)
+    88  16   MAC: keyed BLAKE2s-128 of bytes 0..88 (``mac``), the key derived from the PSK
 
-``reply`` (type 2, slave -> master, ``REPLY_SIZE`` = 64 bytes, never larger than a hello)::
+``reply`` (type 2, slave -> master, ``REPLY_SIZE`` = 80 bytes, never larger than a hello)::
 
     0   8    header
     8   8    sid of the hello answered
     16  48   Noise message 2: ephemeral key (32) and the tag of an empty payload (16)
+    64  16   MAC of bytes 0..64, as the hello's
+
+The MAC is WireGuard's mac1: one keyed hash, checked before any state, rate limit or
+Diffie-Hellman, so that a datagram from whoever lacks the key costs the receiver next to nothing.
+Version 2 (no stamp, no MAC) is refused as ``version``.
 
 ``data`` (type 3, both directions, ``data_size(dof)`` = 56 + 8 dof bytes)::
 
@@ -36,6 +43,7 @@ PSK is the key itself (32 bytes) or the SHA-256 of a longer one.  May import not
 above the standard library, numpy, ``cryptography`` and ``noise`` (``noiseprotocol``).
 """
 import hashlib
+import hmac
 import ipaddress
 import json
 import math
@@ -51,7 +59,7 @@ from cryptography.exceptions import InvalidTag
 from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
 
 MAGIC = b"PSPM"
-VERSION = 2
+VERSION = 3
 HELLO, REPLY, DATA = 1, 2, 3
 TYPES = (HELLO, REPLY, DATA)
 NOISE_NAME = b"Noise_NNpsk0_25519_ChaChaPoly_SHA256"
@@ -71,19 +79,25 @@ HEADER_SIZE = _HEADER.size                   # 16 with the sid
 _SEQ = struct.Struct("<Q")
 DATA_AD_SIZE = HEADER_SIZE + 8
 HELLO_PAYLOAD = struct.Struct("<QQ")         # sid, t_wall [ns]
-HELLO_SIZE = HEADER_SIZE + 32 + HELLO_PAYLOAD.size + TAG_SIZE
-REPLY_SIZE = HEADER_SIZE + 32 + TAG_SIZE
+STAMP = struct.Struct("<Q")                  # the hello's freshness stamp in clear, t_wall [ns]
+MAC_SIZE = 16
+HELLO_SIZE = HEADER_SIZE + STAMP.size + 32 + HELLO_PAYLOAD.size + TAG_SIZE + MAC_SIZE
+REPLY_SIZE = HEADER_SIZE + 32 + TAG_SIZE + MAC_SIZE
+#: largest key file read [bytes]; a longer one is refused, never read in part
+MAX_KEY_FILE = 1 << 16
 
 #: rejection reasons, in the order they are checked.  Before any authentication: ``short``,
 #: ``magic``, ``version``, ``type``, ``dof``, ``long``, ``reserved``, ``role`` (a type this side never takes:
 #: a hello at the master, a reply at the slave), ``session`` (no such session or handshake),
-#: ``duplicate`` / ``old`` (sequence number seen, or below the replay window: checked before the
-#: decryption), ``rate`` (hellos beyond the responder's rate); the cryptography: ``auth`` (AEAD
-#: tag or handshake failed: another key, another scenario, a forgery); authenticated but refused:
-#: ``hello_replay`` (a hello not newer than the newest taken), ``nonfinite``, ``range``,
-#: ``negative_dE``, ``dE_cap``
-REASONS = ("short", "magic", "version", "type", "dof", "long", "reserved", "role", "session", "duplicate",
-           "old", "rate", "auth", "hello_replay", "nonfinite", "range", "negative_dE", "dE_cap")
+#: ``mac`` (a hello's or reply's MAC: no key), ``duplicate`` / ``old`` (sequence number seen, or below
+#: the replay window: checked before the decryption), ``rate`` (hellos beyond the responder's
+#: rate), ``budget`` (a data datagram beyond the failed-decryption budget: not decrypted); the
+#: cryptography: ``auth`` (AEAD tag or handshake failed: another key, another scenario, a
+#: forgery); authenticated (or under the MAC) but refused: ``hello_replay`` (a hello stamped not
+#: newer than the newest taken), ``nonfinite``, ``range`` (also a sequence number >= 2**63,
+#: refused before the replay window moves), ``negative_dE``, ``dE_cap``
+REASONS = ("short", "magic", "version", "type", "dof", "long", "reserved", "role", "session", "mac", "duplicate",
+           "old", "rate", "budget", "auth", "hello_replay", "nonfinite", "range", "negative_dE", "dE_cap")
 #: outcomes that are not rejections: a data packet taken, a handshake message taken
 OUTCOMES = ("ok", "handshake") + REASONS
 
@@ -283,7 +297,22 @@ def prologue(cfg):
     """
     shared = {k: _lookup(cfg, k) for k in SHARED_KEYS}
     blob = json.dumps(shared, sort_keys=True, separators=(",", ":")).encode()
-    return b"pspm wire v2; initiator master (side 1), responder slave (side 2); " + hashlib.sha256(blob).digest()
+    return b"pspm wire v3; initiator master (side 1), responder slave (side 2); " + hashlib.sha256(blob).digest()
+
+
+def mac_key(psk):
+    """The key of the handshake datagrams' MAC, derived from the Noise PSK (never the PSK itself)."""
+    return hashlib.blake2s(b"pspm mac1 v3" + psk, digest_size=32).digest()
+
+
+def mac(key, body):
+    """MAC of a hello's or reply's bytes before it: keyed BLAKE2s, 16 bytes."""
+    return hashlib.blake2s(bytes(body), key=key, digest_size=MAC_SIZE).digest()
+
+
+def mac_ok(key, body, tag):
+    """Whether ``tag`` is the MAC of ``body`` (compared in constant time)."""
+    return hmac.compare_digest(mac(key, body), bytes(tag))
 
 
 def noise_psk(key):
@@ -323,7 +352,7 @@ def load_key(key_file, env):
 
     The content is stripped of surrounding whitespace and must be an even number of hex digits
     for at least 32 bytes.  Raises ``ValueError`` (one line, naming --key-file / PSPM_KEY) for an
-    unreadable or group/other-readable file, or a key that is not hex or is too short.
+    unreadable, group/other-readable or over 64 KiB (``MAX_KEY_FILE``) file, or a key that is not hex or is too short.
     """
     if key_file is not None:
         try:
@@ -335,7 +364,10 @@ def load_key(key_file, env):
             if mode & (stat.S_IRWXG | stat.S_IRWXO):
                 raise ValueError(f"--key-file {key_file}: readable or writable by group or others (mode "
                                  f"{stat.S_IMODE(mode):04o}); run `chmod 600 {key_file}`")
-            raw = f.read(1 << 16)
+            raw = f.read(MAX_KEY_FILE + 1)
+        if len(raw) > MAX_KEY_FILE:
+            raise ValueError(f"--key-file {key_file}: larger than {MAX_KEY_FILE} bytes (64 KiB); a key file holds "
+                             "one hex key, as `pspm keygen FILE` writes it")
         return _parse_key(raw, f"--key-file {key_file}")
     value = env.get("PSPM_KEY")
     if value is None:
