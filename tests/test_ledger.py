@@ -100,3 +100,64 @@ def test_ring_is_bounded_and_exact_where_it_says(values, cap):
     assert r.max == max(values) and r.mean == pytest.approx(np.mean(values), rel=1e-9, abs=1e-6)
     assert r.percentile(50) == pytest.approx(np.percentile(values[-cap:], 50))
     assert Ring(4).percentile(99) is None and Ring(4).mean is None and Ring(4).max is None
+
+
+# -- issue 23: the cap is on the net inflow (what this side did not send first) ----------------
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.floats(0.0, 0.05), st.floats(0.0, 2.0), st.floats(0.0, 2.0)), min_size=1, max_size=150),
+       st.floats(0.01, 10.0), st.floats(0.0, 3.0))
+def test_credit_beyond_the_cap_only_what_was_sent_in_the_window(evs, P, W):
+    """Over any window [t_i, t_j]: credited <= P (t_j - t_i + 1) + what was sent in
+    [t_i - W, t_j]; credited <= carried; and the echo credited never exceeds what was sent."""
+    led = EnergyLedger(power_cap=P, event_cap=1e9, violations_max=10 ** 6, echo_window=W)
+    t, ts, given_, sent = 0.0, [], [], []
+    for dt, asked, out in evs:
+        t += dt
+        led.sent(t, out)
+        led.carry(asked)
+        given_.append(led.take(t, asked))
+        ts.append(t)
+        sent.append(out)
+    assert led.credited <= led.carried + 1e-12
+    assert led.echo_credited <= led.sent_J + 1e-12
+    c = np.concatenate([[0.0], np.cumsum(given_)])
+    ts, sent = np.asarray(ts), np.asarray(sent)
+    for i in range(len(ts)):
+        for j in range(i, len(ts)):
+            window = sent[(ts >= ts[i] - W) & (ts <= ts[j])].sum()
+            assert c[j + 1] - c[i] <= P * (ts[j] - ts[i] + 1.0) + window + 1e-9
+
+
+def test_two_full_reservoirs_bouncing_their_overflow_never_violate():
+    """The genuine direct pair of issue 23: both reservoirs full, echo on, each side sends back
+    what it receives (7 W circulating, over the 5 W cap), for 30 s
+    (simulated), one event per 5 ms packet and a 10 ms one-way delay: 0 violations, no fault, all
+    of it credited.  Before, the cap counted the bounced energy as inflow and faulted."""
+    P, period, delay = 5.0, 0.005, 0.010
+    a, b = (EnergyLedger(power_cap=P, event_cap=1.0, violations_max=20) for _ in range(2))
+    circulating = 7.0 * period                     # [J] per packet
+    in_flight = {id(a): [], id(b): []}             # (t_arrival, dE) on the way to each side
+    for k in range(int(30.0 / period)):
+        t = k * period
+        for me, other in ((a, b), (b, a)):
+            due = [e for ta, e in in_flight[id(me)] if ta <= t]
+            in_flight[id(me)] = [(ta, e) for ta, e in in_flight[id(me)] if ta > t]
+            got = 0.0
+            for e in due:
+                me.carry(e)
+                got += e
+            me.take(t, got)
+            # full reservoir: the credit is overflow, sent straight back (with what it harvests,
+            # also overflow: 7 W in all)
+            me.sent(t, circulating)
+            in_flight[id(other)].append((t + delay, circulating))
+    for led in (a, b):
+        assert led.violations == 0 and led.fault is None, led.stats()
+        assert led.credited == pytest.approx(led.carried, rel=1e-9)
+        assert led.credited / 30.0 > P                # more than the cap went round: as echo
+    # a peer that sends the same without this side having sent anything is still capped
+    c = EnergyLedger(power_cap=P, event_cap=1.0, violations_max=20)
+    for k in range(int(5.0 / period)):
+        c.carry(circulating)
+        c.take(k * period, circulating)
+    assert c.violations > 0 and c.fault is not None

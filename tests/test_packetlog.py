@@ -46,9 +46,10 @@ def test_losses_count_distinct_sequence_numbers_and_copies_must_be_identical(tmp
     rx.write(tmp_path / "rx")
     s, r = read_sent(tmp_path / "packets_sent.csv"), read_received(tmp_path / "rx" / "packets_received.csv")
     assert np.array_equal(s, tx.sent_rows()) and np.array_equal(r, rx.received_rows())
-    rows, fig = pair_packets(s, r)
+    rows, fig = pair_packets(s, r, copies=rx.copies)
     assert fig == {"sent": 9, "unsent": 1, "delivered": 5, "lost": 4, "copies": 8, "duplicates": 3, "foreign": 0}
-    assert list(rows["arrivals"]) == [0, 3, 0, 1, 0, 0, 2, 1, 0, 1]
+    # one row per packet received: the copies are counted, never logged (issue 23)
+    assert len(r) == 5 and list(rows["arrivals"]) == [0, 1, 0, 1, 0, 0, 1, 1, 0, 1]
     assert np.array_equal(np.isnan(rows["t_arrival"]), rows["arrivals"] == 0)
     assert rows["t_arrival"][1] == 1.0 and rows["t_arrival"][6] == 1.02        # the first copy's time
     assert list(rows["seq"]) == list(range(10)) and rows["dE"][7] == 2e-4
@@ -59,3 +60,14 @@ def test_losses_count_distinct_sequence_numbers_and_copies_must_be_identical(tmp
     other.delivered(b"x", wire.Packet(0x77, 0, 0.0, (0.0,), 0.0), 3.0)
     _, fig2 = pair_packets(s, np.concatenate([r, other.received_rows()]))
     assert fig2["foreign"] == 1 and fig2["lost"] == 4
+
+
+def test_a_replay_flood_never_grows_the_received_log():
+    """30,000 byte-identical replays of one authenticated datagram: one row, 30,000 copies."""
+    rx = PacketLog()
+    c = wire.DataCipher(bytes(32))
+    data = _datagram(c, 5, 0, 0.0)
+    rx.delivered(data, wire.Packet(5, 0, 0.0, (0.0,), 0.0), 1.0)
+    for i in range(30000):
+        assert rx.copy(data, 5, 0, 1.0 + i * 1e-5)
+    assert len(rx.received_rows()) == 1 and rx.copies == 30000

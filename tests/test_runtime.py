@@ -291,7 +291,9 @@ def check_packets_and_loss(out, cfg, pair, m):
         # the receiver opened each delivered packet once (one session), the rest were the relay's copies
         net = pair["metrics"]["network"][d]
         assert net["arrived"] == (arr > 0).sum() == mr["decode"]["ok"]
-        assert net["duplicates"] == arr.sum() - (arr > 0).sum() == mr["decode"]["duplicate"] == mr["copies_received"]
+        # one row per packet received (issue 23: copies are counted, never logged)
+        assert np.all(arr <= 1)
+        assert net["duplicates"] == mr["decode"]["duplicate"] == mr["copies_received"]
         assert net["foreign"] == 0 and mr["duplicates_foreign"] == 0
         assert net["duplicates"] <= rel[d]["duplicated"]
         assert net["lost"] == ms["packets_sent"] - (arr > 0).sum()

@@ -4,10 +4,12 @@ Each side logs every packet its loop emits (``packets_sent.csv``: ``n, session, 
 dE``; ``session`` 16 hex digits, empty with ``seq`` -1 for a packet that had no session to be
 sealed in, i.e. was never sent) and every authenticated copy it received
 (``packets_received.csv``: ``session, seq, t_arrival``, the host clock's time of the tick that
-read it).  A copy counts when it opened under its session's key (the first one), or when it is
-byte for byte an authenticated datagram of the latest ``RECENT`` (a copy the relay duplicated:
-the replay window drops it before any decryption, and an identical datagram needs none; a
-forgery reusing a sequence number never matches, so nobody can add arrivals).
+read it): one row per (session, seq), the first authenticated copy, whatever the number of
+copies, so that a replay flood never grows the log.  Later copies are only counted (``copies``):
+a datagram byte for byte an authenticated one of the latest ``RECENT`` (a copy the relay
+duplicated: the replay window drops it before any decryption, and an identical datagram needs
+none).  Anybody on the path can replay a copy, so ``copies`` is a count, never evidence; a
+forgery reusing a sequence number never matches (``foreign``).
 
 ``pair_packets`` joins one side's sent log with the other side's received log on (session,
 sequence number): the rows of the run contract's ``packets.csv`` for that side's packets and
@@ -80,10 +82,9 @@ class PacketLog:
             self._recent.popitem(last=False)
 
     def copy(self, data, session, seq, t):
-        """A datagram the replay window dropped as seen: logged as a copy (True) only if it is
-        byte for byte the authenticated datagram of (``session``, ``seq``)."""
+        """A datagram the replay window dropped as seen: counted as a copy (True) only if it is
+        byte for byte the authenticated datagram of (``session``, ``seq``); never a row."""
         if self._recent.get((session, seq)) == bytes(data):
-            self._recv.add(session, seq, t)
             self.copies += 1
             return True
         self.foreign += 1
@@ -136,7 +137,7 @@ def read_received(path):
     return a
 
 
-def pair_packets(sent, received):
+def pair_packets(sent, received, copies=None):
     """One direction: the sender's log of packets sent against the receiver's of copies received.
 
     Parameters
@@ -144,7 +145,11 @@ def pair_packets(sent, received):
     sent : structured array
         The sender's packets (``read_sent``): sent, session, seq, t_send [s], dE [J].
     received : structured array
-        The receiver's authenticated copies (``read_received``): session, seq, t_arrival [s].
+        The receiver's authenticated copies (``read_received``): session, seq, t_arrival [s];
+        one row per (session, seq) since issue 23 (older logs: a row per copy).
+    copies : int, optional
+        The receiver's count of copies beyond the first (its summary's ``copies_received``);
+        None: counted from the rows (a log with a row per copy).
 
     Returns
     -------
@@ -156,7 +161,8 @@ def pair_packets(sent, received):
     figures : dict of int
         ``sent`` (packets sent), ``unsent`` (emitted without a session), ``delivered`` (distinct
         sequence numbers received), ``lost`` (sent and never delivered), ``copies``
-        (authenticated copies received), ``duplicates`` (copies beyond the first), ``foreign``
+        (authenticated copies received), ``duplicates`` (copies beyond the first: ``copies`` when
+        given; ``arrivals`` then counts the first copy only), ``foreign``
         (copies of no packet in the sent log: another life of the sender, not in this log).
     """
     ok = sent["sent"]
@@ -177,9 +183,10 @@ def pair_packets(sent, received):
     delivered = int((arrivals > 0).sum())
     rows = {"seq": np.arange(len(sent)), "t_send": sent["t_send"].copy(), "dE": sent["dE"].copy(),
             "arrivals": arrivals, "t_arrival": t_arr}
+    dup = int(arrivals.sum()) - delivered if copies is None else int(copies)
     figures = {"sent": int(ok.sum()), "unsent": int((~ok).sum()), "delivered": delivered,
-               "lost": int(ok.sum()) - delivered, "copies": int(arrivals.sum()),
-               "duplicates": int(arrivals.sum()) - delivered, "foreign": foreign}
+               "lost": int(ok.sum()) - delivered, "copies": delivered + dup,
+               "duplicates": dup, "foreign": foreign}
     return rows, figures
 
 

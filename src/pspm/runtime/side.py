@@ -464,6 +464,7 @@ class Side:
             return
         self.sent += 1
         self.packets.sent(self.transport.live.sid, self.transport.live.next_seq - 1, t, dE)
+        self.ledger.sent(t, dE)       # what may come back as echo: outside the cap on net inflow
         self._sendraw(data)
 
     # -- the loop --------------------------------------------------------------------------

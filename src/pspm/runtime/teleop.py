@@ -97,8 +97,8 @@ def network_figures(out, summaries):
         rec = mr["receiver"]
         acc = rec.get("accepted", 0)
         if logs:
-            rows, fig = pair_packets(read_sent(out / names[snd] / SENT_FILE), read_received(out / names[rcv] /
-                                                                                            RECEIVED_FILE))
+            rows, fig = pair_packets(read_sent(out / names[snd] / SENT_FILE),
+                                     read_received(out / names[rcv] / RECEIVED_FILE), copies=mr.get("copies_received"))
             blocks.append(dict(rows, side=np.full(len(rows["seq"]), snd + 1)))
         else:
             ok = mr["decode"].get("ok", 0)
