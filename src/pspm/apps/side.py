@@ -56,6 +56,9 @@ def side_main(args):
                 raise ValueError("no key: give --key-file FILE or PSPM_KEY (or --insecure on loopback only)")
             wire.check_insecure_allowed(bind[0], peer[0])
             key, insecure = wire.INSECURE_KEY, True
+            print("pspm side: warning: --insecure: the key is public (any local user can be the peer); loopback "
+                  "only, energy credited capped at 0.25 W; use --key-file for anything real", file=sys.stderr,
+                  flush=True)
         rt = None
         prio, cpu = getattr(args, "realtime_priority", None), getattr(args, "realtime_cpu", None)
         if getattr(args, "realtime", False):
@@ -90,16 +93,32 @@ def side_main(args):
     return code
 
 
+#: summary.json's reason while the run goes on: left there only by a run that was killed
+KILLED = "killed (SIGKILL, OOM, power loss): summary.json was written at the start and never rewritten"
+
+
 def _side_run(s, args, out):
-    """The run of ``side_main`` once everything is open: signals, the run, the logs written."""
+    """The run of ``side_main`` once everything is open: signals, the run, the logs written.
+
+    Exit codes: 0 when the run finished or a stop signal (SIGINT, SIGTERM, SIGHUP) stopped it,
+    however many arrive (the handlers stay until the process returns: a second signal during the
+    final write never kills it half way, never 143); 1 after a fault (the ledger, the device, a
+    run directory the disk refuses), the reason on one line."""
     def stop(signum, frame):
         s.stop = True
         s.stop_reason = s.stop_reason or f"stopped by {signal.Signals(signum).name}"
-    old = {sig: signal.signal(sig, stop) for sig in STOP_SIGNALS}
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, stop)      # kept: the process ends soon after this returns
     t0 = time.monotonic()
     m, failure = None, None
+    s.say = lambda line: print(f"pspm side: {line}", file=sys.stderr, flush=True)
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        try:
+            s.write_summary(out, s.metrics(0.0), aborted=KILLED)   # first: a killed run still has one
+            s.stream_to(out)
+        except OSError as exc:
+            print(f"pspm side: cannot write the run directory {out}: {exc.strerror or exc}", file=sys.stderr)
+            return 1
         prog = (lambda side_, el: write_progress(out / "progress.json", side_, el)) if args.progress else None
         m = s.run(duration=args.duration, progress=prog)
     except SideFault:
@@ -109,13 +128,12 @@ def _side_run(s, args, out):
         raise
     finally:
         # whatever happened, the run so far is written, and says why it did not finish
+        if m is None:
+            m = s.metrics(time.monotonic() - t0)
         try:
-            if m is None:
-                m = s.metrics(time.monotonic() - t0)
             s.write(out, m, aborted=s.fault and f"fault: {s.fault}" or failure or s.stop_reason)
-        finally:
-            for sig, h in old.items():
-                signal.signal(sig, h)
+        except OSError as exc:
+            s.fault = s.fault or f"run directory not writable: {exc.strerror or exc}"
     if s.fault is not None:
         print(f"pspm side: fault: {s.fault}", file=sys.stderr)
         return 1

@@ -41,9 +41,10 @@ from pspm.runtime.ledger import INSECURE_EVENT_CAP, INSECURE_POWER_CAP, EnergyLe
 from pspm.runtime.packetlog import PacketLog
 from pspm.runtime.receiver import Receiver
 from pspm.runtime.ring import Ring
+from pspm.runtime.runlog import LogFull, RunLogs
 from pspm.runtime.session import Transport
 from pspm.sim.model import axes
-from pspm.sim.output import SERVO_AXES, axis_names, side_events_table, write_csv, write_json
+from pspm.sim.output import FMT, SERVO_AXES, axis_names, side_events_table, write_csv, write_json
 
 SPIN = 0.3e-3          # spin (busy-wait) for the last 0.3 ms before a deadline [s]
 #: most datagrams read per tick: a flood (of garbage or not) cannot hold the servo loop in
@@ -61,6 +62,8 @@ HOLD_CAP = 256
 #: tick that reaches its send time, so nothing is credited before it was sent; one stamped more
 #: than HOLD_MAX [s] ahead comes from a machine with another clock and is taken at once
 HOLD_MAX = 0.5
+#: [s] of a run without a session after which the side says why it may have none (``say``)
+NO_SESSION_AFTER = 5.0
 
 
 class SideFault(RuntimeError):
@@ -215,6 +218,11 @@ class Side:
         self.pending = []         # decoded packets not yet due (sent after the current tick time)
         self.accept_t = None      # (first, last) tick time of an accepted packet [s]
         self.cut_ticks = 0        # ticks booked with a watchdog cut
+        self._log_dir = None      # ``stream_to``: the run directory the loop writes as it runs
+        self._logs = None         # its RunLogs while the loop runs
+        self._logged = [0, 0, 0]  # events, packets sent, packets received already streamed
+        self.no_session_said = False
+        self.say = None           # callable(str): one line for the operator (``pspm side``: stderr)
 
     # -- the side controller's state, read by the dashboard, the progress file and the metrics
     @property
@@ -467,6 +475,91 @@ class Side:
         self.ledger.sent(t, dE)       # what may come back as echo: outside the cap on net inflow
         self._sendraw(data)
 
+    def no_session_reason(self, elapsed):
+        """One line: why there is no session after ``elapsed`` [s], from what arrived."""
+        d = self.decode_stats.as_dict()
+        peer = f"{self.peer[0]}:{self.peer[1]}"
+        got = self.decode_stats.received
+        head = f"no session after {elapsed:.0f} s"
+        if got == 0:
+            what = "sent hellos" if self.side == 1 else "waited for hellos"
+            return (f"{head}: nothing at all arrived from the peer {peer} ({what}; "
+                    f"{self.send_errors} sends refused): is the other side running, and are --peer and --bind right?")
+        if d["version"] or d["dof"]:
+            return (f"{head}: {d['version']} datagrams of another wire version and {d['dof']} of another dof "
+                    f"from {peer}: both sides must run the same pspm and scenario")
+        bad = d["mac"] + d["auth"]
+        if bad:
+            return (f"{head}: {bad} handshake or data datagrams from {peer} failed authentication (mac {d['mac']}: "
+                    f"another key; auth {d['auth']}: the same key, another scenario or settings): check --key-file / "
+                    f"PSPM_KEY and the scenario on both sides")
+        return (f"{head}: {got} datagrams from {peer}, none completing a handshake "
+                f"({ {k: v for k, v in d.items() if v} }): is the peer the other role (master <-> slave)?")
+
+    # -- crash-safe logs ---------------------------------------------------------------------
+    def stream_to(self, out):
+        """Have ``run`` write servo.csv, events.csv and the packet logs of ``out`` as it runs
+        (``runlog``: whole rows, on disk at least every ``runlog.FLUSH`` s), so that a SIGKILL
+        loses at most the last second; ``write`` then only completes them."""
+        self._log_dir = Path(out)
+
+    def _open_logs(self):
+        out = self._log_dir
+        out.mkdir(parents=True, exist_ok=True)
+        logs = RunLogs()
+        cols = self.servo.cols
+        logs.open("servo", out / "servo.csv", cols, ["%.17g" if c == "t" else FMT for c in cols])
+        ecols = self.events.cols
+        logs.open("events", out / "events.csv", ecols,
+                  ["%d" if c in ("side", "k") else "%.17g" if c == "t" else FMT for c in ecols])
+        from pspm.runtime.packetlog import RECEIVED_COLS, RECEIVED_FILE, SENT_COLS, SENT_FILE
+        logs.open("sent", out / SENT_FILE, SENT_COLS, ["%d", "%s", "%d", "%.17g", "%.17g"])
+        logs.open("received", out / RECEIVED_FILE, RECEIVED_COLS, ["%s", "%d", "%.17g"])
+        self._logs = logs
+
+    def _stream(self, now, servo_row=None, final=False):
+        """Hand the rows made since the last call to the run's streams; flush when due (or
+        ``final``).  A write the disk refuses stops the run with a fault (``LogFull``)."""
+        logs = self._logs
+        if logs is None or logs.failed is not None:
+            return
+        st = logs.streams
+        if servo_row is not None:
+            st["servo"].add(servo_row)
+        m = int(self.st.fl[ctl.F_NEV])
+        if m > self._logged[0]:
+            e = ctl.event_log(self.st)
+            i = self._logged[0]
+            _, tab = side_events_table(self.side, {k: v[i:m] for k, v in e.items()}, self.n)
+            for row in tab:
+                st["events"].add(row)
+            self._logged[0] = m
+        sent = self.packets.sent_rows()
+        for i in range(self._logged[1], len(sent)):
+            q = sent[i]
+            st["sent"].add((i, f"{int(q['session']):016x}" if q["sent"] else "", int(q["seq"]), q["t_send"], q["dE"]))
+        self._logged[1] = len(sent)
+        rec = self.packets.received_rows()
+        for i in range(self._logged[2], len(rec)):
+            q = rec[i]
+            st["received"].add((f"{int(q['session']):016x}", int(q["seq"]), q["t_arrival"]))
+        self._logged[2] = len(rec)
+        if final or logs.due(now):
+            try:
+                logs.flush(now)
+            except LogFull as exc:
+                if self.fault is None:
+                    self.fault = f"run directory not writable, the run stops: {exc}"
+                self.stop = True
+
+    def write_summary(self, out, metrics, *, aborted=None):
+        """Write summary.json alone (atomically): at the start of a run, ``aborted`` says that a
+        run which never rewrites it was killed; ``write`` rewrites it at the end."""
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "summary.json", {"scenario": self.cfg["name"], "side": self.side, "config": self.cfg,
+                                          "aborted": aborted is not None, "reason": aborted, "metrics": metrics})
+
     # -- the loop --------------------------------------------------------------------------
     def run(self, *, duration=None, progress=None):
         """Run the servo loop for ``duration`` [s] (default: the scenario's) or until ``stop``."""
@@ -483,6 +576,8 @@ class Side:
         self._frozen = True
         if self.realtime is not None:
             self.realtime.enter()
+        if self._log_dir is not None:
+            self._open_logs()
         dev.start()
         n_ticks = int(round(duration / Ts)) + 1
         # the controller's state, its event log sized for an event per tick of the run at most
@@ -559,6 +654,12 @@ class Side:
             r[-1] = 1.0 if self.enabled else 0.0
             if self.link is not None:
                 self.link.tick(self, r, it)
+            if self._logs is not None:
+                self._stream(now, r)
+            if (not self.no_session_said and self.transport.live is None and self.say is not None
+                    and t - t0 >= NO_SESSION_AFTER):
+                self.no_session_said = True
+                self.say(self.no_session_reason(t - t0))
             if dev.simulated:
                 dev.advance()
             if progress is not None and now >= next_progress:
@@ -602,11 +703,18 @@ class Side:
 
     def write(self, out, metrics, *, aborted=None):
         """Write the per-side run directory (summary.json, servo.csv, events.csv, the packet logs); ``aborted``:
-        why the run did not finish (None: it did)."""
+        why the run did not finish (None: it did).  After a streamed run (``stream_to``) the logs
+        are only completed (their last rows flushed, closed) and the summary rewritten.  Raises
+        ``OSError`` (``LogFull``: one line naming the file) when the disk refuses."""
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        write_csv(out / "servo.csv", self.servo.cols, self.servo.data())
-        write_csv(out / "events.csv", self.events.cols, self.events.data())      # sim.output's schema
-        self.packets.write(out)
-        write_json(out / "summary.json", {"scenario": self.cfg["name"], "side": self.side, "config": self.cfg,
-                                          "aborted": aborted is not None, "reason": aborted, "metrics": metrics})
+        if self._logs is not None:
+            try:
+                self._stream(None, final=True)
+            finally:
+                self._logs.close()
+        else:
+            write_csv(out / "servo.csv", self.servo.cols, self.servo.data())
+            write_csv(out / "events.csv", self.events.cols, self.events.data())      # sim.output's schema
+            self.packets.write(out)
+        self.write_summary(out, metrics, aborted=aborted)
