@@ -186,7 +186,12 @@ def test_reflected_datagrams_are_never_taken(tmp_path):
     # host that is more than a few)
     assert 0.9 * reflected["data"] - 5 <= dec["auth"] + dec["duplicate"] <= reflected["data"], (dec, reflected)
     genuine = sum(d[5] == wire.DATA for d in s.sent)
-    assert 100 < dec["ok"] <= genuine and m["receiver"]["sessions_followed"] == 1
+    assert 100 < dec["ok"] <= genuine
+    # every session followed is one the master completed with the test's genuine slave: a
+    # loaded host may stall the test past IDLE (1.5 s) and the master then starts a second
+    # handshake, which the slave answers (seen once: 2 sessions); a reflection never makes one
+    replies = sum(d[5] == wire.REPLY for d in s.sent)
+    assert 1 <= m["receiver"]["sessions_followed"] <= m["transport"]["sessions"] <= replies, (m["transport"], replies)
     assert np.all(ev["y"] == -0.05)                      # the slave's position only, never its own
     assert m["energy_received"] <= s.dE_sent + 1e-12
 
@@ -195,7 +200,8 @@ def test_reflected_datagrams_are_never_taken(tmp_path):
 @pytest.mark.parametrize("insecure", [False, True], ids=["key", "insecure"])
 def test_key_holder_over_the_caps_is_discarded_then_a_fault(insecure, tmp_path):
     """A genuine key holder (or anybody, with ``--insecure``) sends the largest dE a packet may
-    carry at 1 kHz, stamped up to 0.4 s ahead: the slave credits no more than the caps allow,
+    carry at 1 kHz, stamped up to 0.4 s ahead: the slave credits no more than the caps allow
+    (the power cap on the net inflow: beyond it only the echo of what it sent back),
     holds no more than HOLD_CAP packets, and stops with a fault naming the cap; its logs are
     complete and marked aborted."""
     from pspm.runtime.side import HOLD_CAP
@@ -238,7 +244,11 @@ def test_key_holder_over_the_caps_is_discarded_then_a_fault(insecure, tmp_path):
     cap = ledger_mod.INSECURE_EVENT_CAP if insecure else cfg["runtime"]["event_cap"]
     assert led["power_cap_W"] == P and led["event_cap_J"] == cap
     T = sv["t"][-1] - sv["t"][0]
-    assert mt["energy_received"] <= P * (T + 1.0) + 1e-9, (mt["energy_received"], P, T)
+    # the cap is on the net inflow (issue 23): beyond P (T + 1), only what the slave sent back
+    # (its full reservoir's overflow) may be credited again, as echo; the net stays capped
+    assert led["echo_credited_J"] <= led["sent_J"] + 1e-12
+    assert mt["energy_received"] <= P * (T + 1.0) + led["sent_J"] + 1e-9, (mt["energy_received"], P, T, led)
+    assert mt["energy_received"] - led["echo_credited_J"] <= P * (T + 1.0) + 1e-9
     assert ev["dEy"].max() <= cap + 1e-12
     assert led["credited_J"] <= led["carried_J"] and led["violations"] >= cfg["runtime"]["cap_violations"]
     assert led["discarded_power_J"] + led["discarded_event_J"] > 0

@@ -152,7 +152,7 @@ def test_random_bytes_never_raise_never_accepted(live_pair, data):
 def test_right_header_live_session_random_ciphertext_fails_auth(live_pair, rest, seq):
     a, b = live_pair
     data = wire.header(wire.DATA, 1, b.session) + struct.pack("<Q", seq + 10 ** 6) + rest[8:]
-    b._fail_tokens = session_mod.AUTH_FAIL_BURST     # within the failed-decryption budget
+    b._fail[False].tokens = session_mod.AUTH_FAIL_BURST     # within the failed-decryption budget
     assert check(b, data)[0] == "auth"
 
 
@@ -743,21 +743,32 @@ def test_seq_out_of_range_never_moves_the_replay_window():
 
 def test_failed_decryptions_are_budgeted_before_decryption(monkeypatch):
     """Forgeries with the live session id and fresh sequence numbers: at most
-    ``AUTH_FAIL_BURST`` + ``AUTH_FAIL_RATE`` x t decryptions fail in t seconds; the rest are
-    refused as ``budget`` without being decrypted.  The budget refills: genuine data passes
-    afterwards (and genuine data never spends it)."""
+    ``AUTH_FAIL_BURST`` + ``AUTH_FAIL_RATE`` x t decryptions fail in t seconds per band; the
+    rest are refused as ``budget`` without being decrypted.  A flood far from the next sequence
+    numbers never refuses the genuine stream; one aimed at them is budgeted as well (the
+    genuine packets then lose, the servo loop does not).  Genuine data never spends it."""
     a, b = pair()
     opened = []
     real_open = wire.DataCipher.open
     monkeypatch.setattr(wire.DataCipher, "open", lambda *args, **kw: (opened.append(1), real_open(*args, **kw))[1])
+    def forged(seq):
+        return wire.header(wire.DATA, 1, b.session) + struct.pack("<Q", seq) + os.urandom(24 + 16)
+    out = []
     for t in (1.0, 1.5):
         for i in range(1000):
-            d = wire.header(wire.DATA, 1, b.session) + struct.pack("<Q", 10 ** 6 + i) + os.urandom(24 + 16)
-            assert b.receive(d, t)[0] in ("auth", "budget")
-    assert len(opened) <= session_mod.AUTH_FAIL_BURST + 0.5 * session_mod.AUTH_FAIL_RATE + 1
-    assert b.receive(a.seal(0.0, (0.0,), 0.0), 1.5 + 1.0)[0] == "ok"
+            out.append(b.receive(forged(10 ** 6 + i), t)[0])
+            if i % 10 == 0:                              # the genuine stream, amid the far flood
+                assert b.receive(a.seal(0.0, (0.0,), 0.0), t)[0] == "ok"
+    assert set(out) == {"auth", "budget"} and out.count("budget") > 1000
+    n_far = len(opened) - 200
+    assert n_far <= session_mod.AUTH_FAIL_BURST + 0.5 * session_mod.AUTH_FAIL_RATE + 1
+    # aimed at the next sequence numbers: budgeted too
+    opened.clear()
+    near = [b.receive(forged(b.live.window.high + 1 + i % 5), 3.0)[0] for i in range(1000)]
+    assert near.count("auth") <= session_mod.AUTH_FAIL_BURST and len(opened) <= session_mod.AUTH_FAIL_BURST
+    assert b.receive(a.seal(0.0, (0.0,), 0.0), 4.0)[0] == "ok"      # refilled
     for i in range(100):                                 # genuine traffic never spends it
-        assert b.receive(a.seal(0.0, (0.0,), 0.0), 3.0)[0] == "ok"
+        assert b.receive(a.seal(0.0, (0.0,), 0.0), 4.0)[0] == "ok"
 
 
 def test_a_restarted_master_whose_clock_moved_back_is_taken_after_forget():

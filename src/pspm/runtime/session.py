@@ -63,10 +63,14 @@ HELLO_BURST = 5.0
 #: stamp it took, so that a restarted master whose clock moved back is taken again
 FORGET = 30.0
 #: failed decryptions of data datagrams allowed per second (a token bucket of
-#: ``AUTH_FAIL_BURST``): beyond it, a data datagram that passed the cheap checks is refused as
-#: ``budget`` before its decryption.  Genuine traffic never fails one.
+#: ``AUTH_FAIL_BURST``), for each of two bands of sequence numbers: the next ``NEAR`` after the
+#: highest seen (where the genuine stream goes on) and all others.  Beyond it, a data datagram
+#: that passed the cheap checks is refused as ``budget`` before its decryption.  Genuine traffic
+#: never fails one; a flood of forgeries costs at most 2 x AUTH_FAIL_RATE decryptions a second,
+#: and one that does not aim at the next sequence numbers never refuses a genuine packet.
 AUTH_FAIL_RATE = 2000.0
 AUTH_FAIL_BURST = 8.0
+NEAR = 256
 #: handshakes a responder (or an initiator) keeps waiting for their completion
 PENDING_MAX = 4
 #: sequence numbers remembered per session and direction (20 s of packets at 200 per second;
@@ -101,6 +105,22 @@ class ReplayWindow:
             self.high = seq
         else:
             self.bits |= 1 << (self.high - seq)
+
+
+class _Bucket:
+    """A token bucket: ``rate`` tokens a second, at most ``burst``; the caller spends them."""
+
+    __slots__ = ("rate", "burst", "tokens", "t")
+
+    def __init__(self, rate, burst):
+        self.rate, self.burst, self.tokens, self.t = rate, burst, burst, None
+
+    def has(self, now):
+        """Whether a whole token is there at ``now`` [s] (refilled first)."""
+        if self.t is not None:
+            self.tokens = min(self.burst, self.tokens + (now - self.t) * self.rate)
+        self.t = now
+        return self.tokens >= 1.0
 
 
 class Session:
@@ -203,7 +223,7 @@ class Transport:
         self._last_hello = None       # initiator: when it sent its last hello [s]
         self._last_rx = None          # when an authenticated data datagram last arrived [s]
         self._tokens, self._t_tokens = HELLO_BURST, None
-        self._fail_tokens, self._t_fail = AUTH_FAIL_BURST, None
+        self._fail = {True: _Bucket(AUTH_FAIL_RATE, AUTH_FAIL_BURST), False: _Bucket(AUTH_FAIL_RATE, AUTH_FAIL_BURST)}
         self._t_taken = None          # responder: when it last took a hello or authenticated data [s]
         self.sessions = 0             # sessions made live
         self.hellos_sent = self.replies_sent = 0
@@ -285,11 +305,12 @@ class Transport:
         w = s.window.check(seq)               # before any other work
         if w != "ok":
             return w, None, None
-        if not self._fail_budget(now):
+        bucket = self._fail[s.window.high < seq <= s.window.high + NEAR]
+        if not bucket.has(now):
             return "budget", None, None
         pkt, why = s.rx.open(data, self.dof, dE_cap=self.dE_cap, x_limit=self.x_limit)
         if why == "auth":
-            self._fail_tokens -= 1.0
+            bucket.tokens -= 1.0
             return why, None, None
         s.window.add(seq)                     # authenticated: never taken again, whatever its values
         self._last_rx = self._t_taken = now
@@ -305,13 +326,6 @@ class Transport:
             self.previous = self.live
         self.live = s
         self.sessions += 1
-
-    def _fail_budget(self, now):
-        """Whether a failed decryption is still within ``AUTH_FAIL_RATE`` (spent by ``_data``)."""
-        if self._t_fail is not None:
-            self._fail_tokens = min(AUTH_FAIL_BURST, self._fail_tokens + (now - self._t_fail) * AUTH_FAIL_RATE)
-        self._t_fail = now
-        return self._fail_tokens >= 1.0
 
     def _rate_ok(self, now):
         if self._t_tokens is not None:

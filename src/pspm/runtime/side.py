@@ -64,6 +64,8 @@ HOLD_CAP = 256
 HOLD_MAX = 0.5
 #: [s] of a run without a session after which the side says why it may have none (``say``)
 NO_SESSION_AFTER = 5.0
+#: [bytes] held on the run directory's disk for the final summary.json (``stream_to``)
+RESERVE = 1 << 16
 
 
 class SideFault(RuntimeError):
@@ -500,8 +502,25 @@ class Side:
     def stream_to(self, out):
         """Have ``run`` write servo.csv, events.csv and the packet logs of ``out`` as it runs
         (``runlog``: whole rows, on disk at least every ``runlog.FLUSH`` s), so that a SIGKILL
-        loses at most the last second; ``write`` then only completes them."""
+        loses at most the last second; ``write`` then only completes them.  Room for the final
+        summary is held in ``out/.reserve`` (``RESERVE`` bytes) until then: a disk that fills up
+        during the run still gets the summary that says so."""
         self._log_dir = Path(out)
+        self._log_dir.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self._log_dir / ".reserve", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        try:
+            os.posix_fallocate(fd, 0, RESERVE)
+        except OSError:
+            pass                  # no room even for it, or no fallocate: the run fails at its first write
+        finally:
+            os.close(fd)
+
+    def _release_reserve(self):
+        if self._log_dir is not None:
+            try:
+                os.unlink(self._log_dir / ".reserve")
+            except OSError:
+                pass
 
     def _open_logs(self):
         out = self._log_dir
@@ -577,7 +596,11 @@ class Side:
         if self.realtime is not None:
             self.realtime.enter()
         if self._log_dir is not None:
-            self._open_logs()
+            try:
+                self._open_logs()
+            except LogFull as exc:
+                self.fault = f"run directory not writable, the run stops: {exc}"
+                raise SideFault(self.fault) from None
         dev.start()
         n_ticks = int(round(duration / Ts)) + 1
         # the controller's state, its event log sized for an event per tick of the run at most
@@ -708,13 +731,19 @@ class Side:
         ``OSError`` (``LogFull``: one line naming the file) when the disk refuses."""
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        if self._logs is not None:
-            try:
-                self._stream(None, final=True)
-            finally:
-                self._logs.close()
-        else:
-            write_csv(out / "servo.csv", self.servo.cols, self.servo.data())
-            write_csv(out / "events.csv", self.events.cols, self.events.data())      # sim.output's schema
-            self.packets.write(out)
-        self.write_summary(out, metrics, aborted=aborted)
+        try:
+            if self._logs is not None:
+                try:
+                    self._stream(None, final=True)
+                finally:
+                    self._logs.close()
+            else:
+                write_csv(out / "servo.csv", self.servo.cols, self.servo.data())
+                write_csv(out / "events.csv", self.events.cols, self.events.data())      # sim.output's schema
+                self.packets.write(out)
+        finally:
+            # the summary last, whatever happened to the logs, in the room held for it
+            self._release_reserve()
+            if self._logs is not None and self._logs.failed is not None and not (aborted or "").startswith("fault"):
+                aborted = f"fault: {self.fault}"      # the last flush failed: the summary says so
+            self.write_summary(out, metrics, aborted=aborted)
