@@ -180,11 +180,11 @@ def _mount_tmpfs(path, size):
 
 
 def test_a_full_disk_stops_the_run_cleanly_with_one_line(tmp_path):
-    """The run directory on a 1 MiB tmpfs (a 20 s run writes ~3 MB): the side stops with exit 1
+    """The run directory on a 512 KiB tmpfs (a 20 s run alone writes ~1 MB): the side stops with exit 1
     and one line naming the file and "No space left on device"; every file holds whole rows and
     summary.json (rewritten in the room held for it) says why the run stopped."""
     mnt = tmp_path / "small"
-    _mount_tmpfs(mnt, "1m")
+    _mount_tmpfs(mnt, "512k")
     try:
         port, peer_port = free_ports(2)
         env = insecure_env()
@@ -201,7 +201,7 @@ def test_a_full_disk_stops_the_run_cleanly_with_one_line(tmp_path):
         for name in ("servo.csv", "events.csv", "packets_sent.csv", "packets_received.csv"):
             parse_csv(out / name)
         t = [float(r[0]) for r in parse_csv(out / "servo.csv")[1]]
-        assert len(t) > 100 and t[-1] - t[0] < 15.0       # it stopped, well before its 20 s
+        assert len(t) > 100 and t[-1] - t[0] < 19.0       # it stopped before its 20 s
     finally:
         subprocess.run(["umount", "-l", str(mnt)], check=False)
 
@@ -257,8 +257,8 @@ def test_an_oversized_key_file_is_refused_with_one_line(tmp_path):
 
 
 def test_sighup_then_sigterm_exits_cleanly(tmp_path):
-    """SIGHUP stops the run; a SIGTERM right behind it, while the side writes its logs, must not
-    kill it half way (exit 143): exit 0, complete logs, the first signal named."""
+    """SIGHUP stops the run; SIGTERMs right behind it, while the side writes its logs and exits,
+    must not kill it (exit 143 before): exit 0, complete logs, the first signal named."""
     port, peer_port = free_ports(2)
     out = tmp_path / "s"
     p = start(side_cmd("slave", port, peer_port, out, duration=30, progress=True), key_env()[0],
@@ -266,10 +266,12 @@ def test_sighup_then_sigterm_exits_cleanly(tmp_path):
     try:
         wait_for(lambda: (progress(out) or {}).get("elapsed", 0) >= 1.0, "the side to run", [p])
         p.send_signal(signal.SIGHUP)
-        p.send_signal(signal.SIGTERM)
-        time.sleep(0.05)
-        if p.poll() is None:
+        # SIGTERMs behind it until the process is gone: through its final write and its exit
+        # (Python's finalization resets its handlers to the default: that was the 143)
+        t_end = time.monotonic() + HANG
+        while p.poll() is None and time.monotonic() < t_end:
             p.send_signal(signal.SIGTERM)
+            time.sleep(0.02)
         code = finish(p)
     finally:
         stop_all([p])

@@ -90,6 +90,11 @@ def side_main(args):
         if dash is not None:
             dash.notify({"message": f"run over: the run directory is {out}; the command has exited"})
             time.sleep(0.3)                # the page gets it before the server ends
+    # the run is over and written: a stop signal from here on has nothing to stop.  Ignored, not
+    # left to Python's handler, which the interpreter's finalization resets to the default (a
+    # SIGTERM then killed the exiting process: 143)
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
     return code
 
 
@@ -101,8 +106,8 @@ def _side_run(s, args, out):
     """The run of ``side_main`` once everything is open: signals, the run, the logs written.
 
     Exit codes: 0 when the run finished or a stop signal (SIGINT, SIGTERM, SIGHUP) stopped it,
-    however many arrive (the handlers stay until the process returns: a second signal during the
-    final write never kills it half way, never 143); 1 after a fault (the ledger, the device, a
+    however many arrive (the handlers stay until the run is written, then the signals are
+    ignored to the exit: a second signal never kills it half way, never 143); 1 after a fault (the ledger, the device, a
     run directory the disk refuses), the reason on one line."""
     def stop(signum, frame):
         s.stop = True
