@@ -489,7 +489,9 @@ def test_master_killed_and_restarted_slave_follows_new_session(tmp_path, verify_
                  and (progress(tmp_path / "slave") or {}).get("accepted", 0) > 20, "the first master", procs)
         m1.send_signal(signal.SIGKILL)
         assert finish(m1) == -signal.SIGKILL
-        assert not (tmp_path / "master1" / "summary.json").exists()     # it died without writing
+        # it died without a last write: its summary is the one written at the start (issue 23)
+        s1 = summary(tmp_path / "master1")
+        assert s1["aborted"] is True and s1["reason"].startswith("killed")
         accepted_before = progress(tmp_path / "slave")["accepted"]
         m2 = start(side_cmd("master", p_master, r_master, tmp_path / "master2", *scenario_sets, duration=3,
                             progress=True), env, tmp_path / "master2.log")
@@ -586,7 +588,7 @@ def test_busy_port_is_a_clear_error(tmp_path):
 # -- 7. bad datagrams at a running side -------------------------------------------------------------
 def test_bad_datagrams_are_counted_by_reason_and_credit_nothing(tmp_path):
     """An injector is the slave's only peer and a key holder (it plays the master): garbage,
-    forgeries, replays, reflections and out-of-range packets (each reason of wire format 2) sent
+    forgeries, replays, reflections and out-of-range packets (each reason of wire format 3) sent
     while the slave runs are dropped and counted by reason; the slave keeps running (it takes
     the good packets) and credits no energy but what the good ones carried (none)."""
     from pspm.runtime.session import Transport
@@ -626,10 +628,10 @@ def test_bad_datagrams_are_counted_by_reason_and_credit_nothing(tmp_path):
             send(bad, reason)
         send(good, "duplicate")                                   # a replay
         send(wire.header(wire.DATA, 1, sid ^ 1) + good[16:], "session")         # an unknown session
-        send(wire.header(wire.REPLY, 1, sid) + rng.bytes(48), "role")           # a reply to the slave
+        send(wire.header(wire.REPLY, 1, sid) + rng.bytes(64), "role")           # a reply to the slave
         send(hello, "hello_replay")                               # the recorded hello
         other = Transport(os.urandom(32), initiator=True, prologue=wire.prologue(cfg), dof=1)
-        send(other.poll(0.0)[0], "auth")                          # a hello under another key
+        send(other.poll(0.0)[0], "mac")                           # a hello under another key: its MAC
         other_cfg = wire.prologue(resolve("teleop-demo", ["slave.K=55"]))
         send(Transport(key, initiator=True, prologue=other_cfg, dof=1).poll(0.0)[0], "auth")   # another scenario
         bad = bytearray(inj.t.seal(time.monotonic(), (x0,), 0.01))

@@ -255,12 +255,14 @@ def _peer_socket(port):
     return s
 
 
-def flood_run(seconds=4.0, rate=0.0, scenario="teleop-demo", workdir=None, realtime=False):
+def flood_run(seconds=4.0, rate=0.0, scenario="teleop-demo", workdir=None, realtime=False, kind="mixed"):
     """One ``pspm side slave`` process for ``seconds`` with this process as its master (a key
     holder: the handshake, then a packet every period), and, with ``rate`` > 0, a flood from the
-    master's own address at ``rate`` datagrams per second: a third each of forgeries in the live
-    session (fresh sequence numbers, random ciphertext: each costs a decryption), replays of one
-    genuine datagram and random bytes.  ``realtime``: the side runs with ``--realtime``.  Returns
+    master's own address at ``rate`` datagrams per second: ``kind`` "mixed", a third each of
+    forgeries in the live session (fresh sequence numbers, random ciphertext: each would cost a
+    decryption), replays of one genuine datagram and random bytes; "forged", forgeries only, half
+    of them aimed at the next sequence numbers of the genuine stream (as an injector that sees
+    the traffic would), half far ahead.  ``realtime``: the side runs with ``--realtime``.  Returns
     the side's servo period and tick lateness percentiles, deadline misses, receive counts and
     what ``--realtime`` was granted."""
     import json
@@ -292,7 +294,7 @@ def flood_run(seconds=4.0, rate=0.0, scenario="teleop-demo", workdir=None, realt
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         t = Transport(key, initiator=True, prologue=wire.prologue(cfg), dof=cfg["dof"])
         to = ("127.0.0.1", port)
-        sent_flood, genuine, hdr = 0, None, None
+        sent_flood, sent_genuine, genuine, hdr = 0, 0, None, None
         size = wire.data_size(cfg["dof"])
         x = tuple([float(np.atleast_1d(cfg["master"]["x0"])[0])] * cfg["dof"])
         period = cfg["network"]["period"]
@@ -319,6 +321,7 @@ def flood_run(seconds=4.0, rate=0.0, scenario="teleop-demo", workdir=None, realt
                         sock.sendto(reply, to)
                 if t.session is not None:
                     d = t.seal(now, x, 0.0)
+                    sent_genuine += 1
                     try:
                         sock.sendto(d, to)
                     except OSError:
@@ -326,10 +329,13 @@ def flood_run(seconds=4.0, rate=0.0, scenario="teleop-demo", workdir=None, realt
                     if genuine is None:
                         genuine, hdr = d, wire.header(wire.DATA, cfg["dof"], t.session)
                     for _ in range(chunk if genuine is not None else 0):
-                        kind = sent_flood % 3
-                        if kind == 0:
+                        which = sent_flood % 3 if kind == "mixed" else 0
+                        if kind == "forged" and sent_flood % 2:
+                            nxt = t.live.next_seq + sent_flood % 8
+                            f = hdr + int(nxt).to_bytes(8, "little") + rng.bytes(size - 24)
+                        elif which == 0:
                             f = hdr + int(10 ** 7 + sent_flood).to_bytes(8, "little") + rng.bytes(size - 24)
-                        elif kind == 1:
+                        elif which == 1:
                             f = genuine
                         else:
                             f = rng.bytes(int(rng.integers(1, 200)))
@@ -350,7 +356,8 @@ def flood_run(seconds=4.0, rate=0.0, scenario="teleop-demo", workdir=None, realt
     dec = m["decode"]
     return {"servo_period_p50": m["servo_period_p50"], "servo_period_p99": m["servo_period_p99"],
             "servo_period_max": m["servo_period_max"], "deadline_misses": m["deadline_misses"],
-            "ticks": m["ticks"], "ok": dec["ok"], "flood_read": sum(dec[r] for r in wire.REASONS),
+            "ticks": m["ticks"], "ok": dec["ok"], "packets_sent_genuine": sent_genuine,
+            "flood_read": sum(dec[r] for r in wire.REASONS), "decode": dec,
             "flood_sent": sent_flood, "receive_budget_hits": m["receive_budget_hits"],
             "tick_lateness_p50": m["tick_lateness_p50"], "tick_lateness_p99": m["tick_lateness_p99"],
             "tick_lateness_max": m["tick_lateness_max"], "realtime": m["realtime"]}
@@ -378,12 +385,12 @@ def lateness_bench(seconds=10.0, pairs=2):
     return {"seconds": seconds, **runs, "granted": runs["realtime"][-1]["realtime"], "summary": summary}
 
 
-def flood_bench(seconds=4.0, rate=20000.0):
+def flood_bench(seconds=4.0, rate=20000.0, kind="mixed"):
     """Tick lateness of a side under a bounded loopback flood: ``flood_run`` quiet, then at
-    ``rate`` datagrams per second.  The goal: the servo period p99 under the flood within 2x
-    of the quiet one (``ratio``)."""
+    ``rate`` datagrams per second of ``kind``.  The goal: the servo period p99 under the flood
+    within 2x of the quiet one (``ratio``)."""
     quiet = flood_run(seconds, 0.0)
-    flooded = flood_run(seconds, rate)
+    flooded = flood_run(seconds, rate, kind=kind)
     return {"seconds": seconds, "rate": rate, "quiet": quiet, "flooded": flooded, "flood_sent": flooded["flood_sent"],
             "ratio": flooded["servo_period_p99"] / quiet["servo_period_p99"]}
 

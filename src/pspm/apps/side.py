@@ -56,9 +56,6 @@ def side_main(args):
                 raise ValueError("no key: give --key-file FILE or PSPM_KEY (or --insecure on loopback only)")
             wire.check_insecure_allowed(bind[0], peer[0])
             key, insecure = wire.INSECURE_KEY, True
-            print("pspm side: warning: --insecure: the key is public (any local user can be the peer); loopback "
-                  "only, energy credited capped at 0.25 W; use --key-file for anything real", file=sys.stderr,
-                  flush=True)
         rt = None
         prio, cpu = getattr(args, "realtime_priority", None), getattr(args, "realtime_cpu", None)
         if getattr(args, "realtime", False):
@@ -86,6 +83,10 @@ def side_main(args):
             stack.enter_context(dash)
         s = stack.enter_context(cls(cfg, side, bind=bind, peer=peer, key=key, device=args.device,
                                     insecure=insecure, realtime=rt, link=link))
+        if insecure:      # once the sockets are open: a usage error stays one line
+            print("pspm side: warning: --insecure: the key is public (any local user can be the peer); loopback "
+                  "only, energy credited capped at 0.25 W and 0.025 J per event; use --key-file for anything real",
+                  file=sys.stderr, flush=True)
         code = _side_run(s, args, out)
         if dash is not None:
             dash.notify({"message": f"run over: the run directory is {out}; the command has exited"})
