@@ -28,8 +28,9 @@ The master is the initiator, the slave the responder (the Noise prologue says so
 
 Data datagrams are checked, in this order: header, session id (live, previous or pending), the
 sequence number's range, the sliding replay window (``ReplayWindow``: before any decryption),
-the decryption budget (``AUTH_FAIL_RATE``: a flood of forgeries that carry the live session id
-costs at most that many failed decryptions a second), the AEAD tag, the values.
+the decryption budget (``AUTH_FAIL_RATE`` and ``AUTH_FAIL_RATE_NEAR``: a flood of forgeries that
+carry the live session id costs at most that many failed decryptions a second), the AEAD tag,
+the values.
 The session replaced last stays as ``previous`` to receive what was in flight (the receiver
 rule credits it once, never takes its positions); older ones are forgotten (their datagrams
 are ``session`` rejects).
@@ -62,13 +63,16 @@ HELLO_BURST = 5.0
 #: [s] without an authenticated datagram after which the responder forgets the newest hello
 #: stamp it took, so that a restarted master whose clock moved back is taken again
 FORGET = 30.0
-#: failed decryptions of data datagrams allowed per second (a token bucket of
-#: ``AUTH_FAIL_BURST``), for each of two bands of sequence numbers: the next ``NEAR`` after the
-#: highest seen (where the genuine stream goes on) and all others.  Beyond it, a data datagram
-#: that passed the cheap checks is refused as ``budget`` before its decryption.  Genuine traffic
-#: never fails one; a flood of forgeries costs at most 2 x AUTH_FAIL_RATE decryptions a second,
-#: and one that does not aim at the next sequence numbers never refuses a genuine packet.
-AUTH_FAIL_RATE = 2000.0
+#: failed decryptions of data datagrams allowed per second (token buckets of
+#: ``AUTH_FAIL_BURST``), one for the next ``NEAR`` sequence numbers after the highest seen (where
+#: the genuine stream goes on: ``AUTH_FAIL_RATE_NEAR``) and one for all others
+#: (``AUTH_FAIL_RATE``).  Beyond it, a data datagram that passed the cheap checks is refused as
+#: ``budget`` before its decryption.  Genuine traffic never fails one, so a flood far from the
+#: genuine stream never refuses a genuine packet; one aimed at the next sequence numbers costs
+#: at most ``AUTH_FAIL_RATE_NEAR`` decryptions a second (4 per 1 ms tick), and takes the genuine
+#: packets' place beyond it (as any flood that fills a queue would).
+AUTH_FAIL_RATE = 1000.0
+AUTH_FAIL_RATE_NEAR = 4000.0
 AUTH_FAIL_BURST = 8.0
 NEAR = 256
 #: handshakes a responder (or an initiator) keeps waiting for their completion
@@ -223,7 +227,7 @@ class Transport:
         self._last_hello = None       # initiator: when it sent its last hello [s]
         self._last_rx = None          # when an authenticated data datagram last arrived [s]
         self._tokens, self._t_tokens = HELLO_BURST, None
-        self._fail = {True: _Bucket(AUTH_FAIL_RATE, AUTH_FAIL_BURST), False: _Bucket(AUTH_FAIL_RATE, AUTH_FAIL_BURST)}
+        self._fail = {True: _Bucket(AUTH_FAIL_RATE_NEAR, AUTH_FAIL_BURST), False: _Bucket(AUTH_FAIL_RATE, AUTH_FAIL_BURST)}
         self._t_taken = None          # responder: when it last took a hello or authenticated data [s]
         self.sessions = 0             # sessions made live
         self.hellos_sent = self.replies_sent = 0
