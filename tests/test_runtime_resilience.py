@@ -25,8 +25,6 @@ from pathlib import Path
 import pytest
 from test_runtime import (
     HANG,
-    HOST,
-    PY,
     finish,
     insecure_env,
     key_env,
@@ -53,7 +51,7 @@ def parse_csv(path):
     header, body = rows[0], rows[1:]
     for r in body:
         assert len(r) == len(header), (path, r)
-        for c, v in zip(header, r):
+        for c, v in zip(header, r, strict=True):
             if c == "session":
                 assert v == "" or int(v, 16) >= 0
             else:
@@ -102,7 +100,7 @@ def test_junk_hellos_at_1000_per_s_do_not_delay_the_handshake(tmp_path):
     try:
         wait_for(lambda: progress(out) is not None, "the slave to run", [p])
         recorded = Transport_hello(key, cfg)
-        junk_t, sent_junk = time.monotonic(), 0
+        sent_junk = 0
         t_end = time.monotonic() + HANG
         while m.t.live is None and time.monotonic() < t_end and p.poll() is None:
             # 1,000/s: a burst of 10 every 10 ms

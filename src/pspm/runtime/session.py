@@ -222,12 +222,14 @@ class Transport:
         self._wall, self.retry, self.idle, self.forget = wall_ns, retry, idle, forget
         self.live = None              # Session sealing what this side sends
         self.previous = None          # the session replaced last: received from, never sent on
-        self._pending = OrderedDict()  # sid -> NoiseConnection (initiator) or Session (responder)
+        self._pending = OrderedDict()  # sid -> _Hello (initiator) or Session (responder)
         self._last_t_wall = 0         # initiator: its newest hello; responder: the newest taken
         self._last_hello = None       # initiator: when it sent its last hello [s]
         self._last_rx = None          # when an authenticated data datagram last arrived [s]
         self._tokens, self._t_tokens = HELLO_BURST, None
-        self._fail = {True: _Bucket(AUTH_FAIL_RATE_NEAR, AUTH_FAIL_BURST), False: _Bucket(AUTH_FAIL_RATE, AUTH_FAIL_BURST)}
+        # the failed-decryption budgets: near the genuine stream (True) and elsewhere (False)
+        self._fail = {True: _Bucket(AUTH_FAIL_RATE_NEAR, AUTH_FAIL_BURST),
+                      False: _Bucket(AUTH_FAIL_RATE, AUTH_FAIL_BURST)}
         self._t_taken = None          # responder: when it last took a hello or authenticated data [s]
         self.sessions = 0             # sessions made live
         self.hellos_sent = self.replies_sent = 0

@@ -18,10 +18,13 @@ receive buffer, a receive time budget per tick, a bounded list of held packets, 
 The output directory is the run contract of one side alone: summary.json (``"side"``, and
 ``"aborted"`` with its ``"reason"`` when the run did not finish), servo.csv with only this
 side's columns and ``t`` on the host clock, events.csv with its events, and the packet logs
-(``packetlog``: packets_sent.csv, every packet the loop emitted; packets_received.csv, every
-authenticated copy received) from which ``pspm teleop`` counts the pair's losses.  ``pspm.apps.side`` writes
-them in a ``finally``: an exception, a fault or a signal (SIGINT, SIGTERM, SIGHUP) never loses
-the run.
+(``packetlog``: packets_sent.csv, every packet the loop emitted; packets_received.csv, the
+first authenticated copy of every packet received) from which ``pspm teleop`` counts the pair's
+losses.  ``pspm.apps.side`` writes summary.json first and has the loop stream the CSV files as
+it runs (``stream_to``, ``runlog``: whole rows on disk at least twice a second, so a SIGKILL
+loses at most the last second), then completes them and rewrites the summary in a ``finally``:
+an exception, a fault or a signal (SIGINT, SIGTERM, SIGHUP) never loses the run, and a full
+disk stops it with a fault.
 """
 import gc
 import os
@@ -38,7 +41,7 @@ from pspm.network.channel import ACCEPT
 from pspm.runtime import wire
 from pspm.runtime.devices import DEVICES, SIDE_NAMES
 from pspm.runtime.ledger import INSECURE_EVENT_CAP, INSECURE_POWER_CAP, EnergyLedger
-from pspm.runtime.packetlog import PacketLog
+from pspm.runtime.packetlog import RECEIVED_COLS, RECEIVED_FILE, SENT_COLS, SENT_FILE, PacketLog
 from pspm.runtime.receiver import Receiver
 from pspm.runtime.ring import Ring
 from pspm.runtime.runlog import LogFull, RunLogs
@@ -73,13 +76,18 @@ class SideFault(RuntimeError):
 
 
 class _Table:
-    """Rows of floats appended one at a time into a growing array."""
+    """Rows of floats appended one at a time into a growing array (``ring``: a fixed one reused,
+    for rows that are streamed to disk as they are made: memory bounded for a run of hours)."""
 
-    def __init__(self, cols, cap=4096):
-        self.cols, self.n = list(cols), 0
+    def __init__(self, cols, cap=4096, ring=False):
+        self.cols, self.n, self.ring = list(cols), 0, ring
         self.a = np.zeros((cap, len(cols)))
 
     def row(self):
+        if self.ring:
+            r = self.a[self.n % len(self.a)]
+            self.n += 1
+            return r
         if self.n == len(self.a):
             self.a = np.concatenate([self.a, np.zeros_like(self.a)])
         r = self.a[self.n]
@@ -531,10 +539,10 @@ class Side:
         ecols = self.events.cols
         logs.open("events", out / "events.csv", ecols,
                   ["%d" if c in ("side", "k") else "%.17g" if c == "t" else FMT for c in ecols])
-        from pspm.runtime.packetlog import RECEIVED_COLS, RECEIVED_FILE, SENT_COLS, SENT_FILE
         logs.open("sent", out / SENT_FILE, SENT_COLS, ["%d", "%s", "%d", "%.17g", "%.17g"])
         logs.open("received", out / RECEIVED_FILE, RECEIVED_COLS, ["%s", "%d", "%.17g"])
         self._logs = logs
+        self.servo = _Table(cols, cap=4096, ring=True)    # the rows are on disk: no copy of the run in memory
 
     def _stream(self, now, servo_row=None, final=False):
         """Hand the rows made since the last call to the run's streams; flush when due (or
