@@ -69,11 +69,12 @@ FORGET = 30.0
 #: (``AUTH_FAIL_RATE``).  Beyond it, a data datagram that passed the cheap checks is refused as
 #: ``budget`` before its decryption.  Genuine traffic never fails one, so a flood far from the
 #: genuine stream never refuses a genuine packet; one aimed at the next sequence numbers costs
-#: at most ``AUTH_FAIL_RATE_NEAR`` decryptions a second (4 per 1 ms tick), and takes the genuine
-#: packets' place beyond it (as any flood that fills a queue would).
+#: at most ``AUTH_FAIL_RATE_NEAR`` decryptions a second (10 per 1 ms tick, about what fits in a
+#: tick's receive budget; a burst of 32 absorbs the ticks run back to back after a stall), and
+#: takes the genuine packets' place beyond it (as any flood that fills a queue would).
 AUTH_FAIL_RATE = 1000.0
-AUTH_FAIL_RATE_NEAR = 4000.0
-AUTH_FAIL_BURST = 8.0
+AUTH_FAIL_RATE_NEAR = 10000.0
+AUTH_FAIL_BURST = 32.0
 NEAR = 256
 #: handshakes a responder (or an initiator) keeps waiting for their completion
 PENDING_MAX = 4
