@@ -5,7 +5,7 @@ off, best of ``repeat`` runs after a warm-up (this machine stalls at random, so 
 the honest figure of the code).  The cold start is a fresh interpreter's time from start to the
 end of its first core run: imports, numba cache load (a compile where there is no cache) and
 the run.  The UDP figure is the loopback round trip of one datagram each way through the
-runtime's wire format 2 (seal, sendto, recvfrom, replay window, open); ``crypto`` the cost of
+runtime's wire format 3 (seal, sendto, recvfrom, replay window, open); ``crypto`` the cost of
 sealing and opening one data datagram and of one whole handshake, in-process; ``flood`` a side's
 servo period p99 without and under a bounded loopback flood (two ~4 s side runs).
 ``lateness_bench`` (``pspm bench --lateness``): a side's tick lateness (p50, p99, max) and
@@ -32,7 +32,7 @@ from pspm.scenarios import resolve
 from pspm.sim import engine, run
 
 
-# -- the transport's costs (wire format 2, ``pspm.runtime.wire``) --------------------------------
+# -- the transport's costs (wire format 3, ``pspm.runtime.wire``) --------------------------------
 def crypto_costs(n=5000, n_handshakes=200, dof=1):
     """Cost of the cryptography alone, in this process (no socket).
 
@@ -81,7 +81,7 @@ def crypto_costs(n=5000, n_handshakes=200, dof=1):
 
 
 def loopback_roundtrip(n=2000, dof=1):
-    """Round trip of a packet on 127.0.0.1 through wire format 2: seal, sendto, recvfrom, replay
+    """Round trip of a packet on 127.0.0.1 through wire format 3: seal, sendto, recvfrom, replay
     window, open and check, seal the reply, send it back, receive and open it.
 
     Returns

@@ -1,6 +1,6 @@
 """The real-time runtime: master and slave as separate processes over UDP.
 
-``wire``: datagram format 2 (a Noise handshake, ChaCha20-Poly1305 data datagrams) and the key
+``wire``: datagram format 3 (a Noise handshake, ChaCha20-Poly1305 data datagrams) and the key
 rules.  ``session``: the handshake, the sessions and their replay windows (bad datagrams are
 counted by reason and dropped, never raise).  ``ledger``: the caps on the energy credited from
 the peer.  ``ring``: bounded statistics.  ``receiver``: the receiver rule per (session,

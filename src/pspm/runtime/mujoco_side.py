@@ -10,7 +10,7 @@ A scene whose step takes longer than its T_k starts its next update late: the up
 once, counted as a deadline miss, the world still steps T_k (so the world's time falls behind the
 clock by the lateness, which the tick lateness statistics show).  At each t_k, as the
 simulator's driver (``pspm.sim.mujoco_ve``): take the datagrams that arrived (``Side._drain``:
-wire format 2, the receiver rule, the energy ledger), a PSPM event with the core's ``event`` on
+wire format 3, the receiver rule, the energy ledger), a PSPM event with the core's ``event`` on
 the proxy body's position (harvesting the coupling's held dissipation of the step before, the
 audit's charge with ``ve.audit = "charge"``), send one packet, and advance the world by T_k
 (``mujoco_ve.world_step``).  Everything else (keys, sessions, caps, logs that survive a signal) is

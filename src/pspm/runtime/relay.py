@@ -9,7 +9,7 @@ the datagram's time since the start), Bernoulli loss per copy or Gilbert-Elliott
 Bernoulli loss) --
 and every surviving copy leaves through the *other* side's socket at arrival time + delay, so
 each side sees the relay at the address it sends to.  Datagrams are never parsed (the relay
-holds no key: wire format 2 is sealed end to end): empty, garbage and 64 KiB datagrams are
+holds no key: wire format 3 is sealed end to end): empty, garbage and 64 KiB datagrams are
 forwarded like any other.  During a partition window every datagram that arrives is dropped.
 
 Live control (``--control PATH``, used by the dashboard of ``pspm teleop``): a Unix datagram
@@ -73,7 +73,7 @@ QUEUE_BYTES = 16 * 1024 * 1024
 
 
 def _is_data(datagram):
-    """Whether a datagram's cleartext header says wire format 2 data (magic, version, type)."""
+    """Whether a datagram's cleartext header says wire format 3 data (magic, version, type)."""
     return len(datagram) >= 6 and datagram[:4] == MAGIC and datagram[4] == VERSION and datagram[5] == DATA
 
 
@@ -375,7 +375,7 @@ class Relay:
             window); ``duplicated`` (datagrams given a second copy); copies ``lost``,
             ``overflow`` (dropped: the queue was full) and ``forwarded``; ``errors`` (copies
             the kernel refused to send, failed receives); ``data``: datagrams whose cleartext
-            header says data (wire format 2), and ``data_dropped``: those of them none of whose
+            header says data (wire format 3), and ``data_dropped``: those of them none of whose
             copies was queued (lost by the channel model, a partition or the queue bound), the
             relay's own count of lost packets (a copy queued may still fail at ``errors``, or be
             in flight when the relay stops).

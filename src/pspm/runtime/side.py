@@ -10,7 +10,7 @@ loop sleeps, then spins for the last fraction of a period.  A simulated device k
 physics exact across a host stall (the missed ticks are run back to back in simulated time); a
 real device skips the missed ticks.  Deadline misses are counted either way.
 
-The network side (the helpers around ``run``): wire format 2 through
+The network side (the helpers around ``run``): wire format 3 through
 ``session.Transport`` (the master initiates the handshake), a connected socket with a large
 receive buffer, a receive time budget per tick, a bounded list of held packets, the energy
 ``ledger`` between the receiver rule and the PSPM event, statistics in ring buffers.
