@@ -71,3 +71,20 @@ def test_a_replay_flood_never_grows_the_received_log():
     for i in range(30000):
         assert rx.copy(data, 5, 0, 1.0 + i * 1e-5)
     assert len(rx.received_rows()) == 1 and rx.copies == 30000
+
+
+def test_trimmed_logs_keep_their_global_indices():
+    """A streamed run trims its packet logs once they are on disk: the rows since any index are
+    still found by index, the counts stay whole, and memory holds at most 2 x keep rows (plus
+    what came between two trims)."""
+    log = PacketLog()
+    for i in range(10000):
+        log.sent(7, i, 0.001 * i, 0.0)
+        log.delivered(b"d%d" % i, wire.Packet(7, i, 0.0, (0.0,), 0.0), 0.001 * i)
+        if i % 100 == 0:
+            log.trim(keep=256)
+        assert len(log.sent_rows()) <= 2 * 256 + 100 and len(log.received_rows()) <= 2 * 256 + 100
+    assert log.n_sent == log.n_received == 10000
+    tail = log.sent_since(9990)
+    assert list(tail["seq"]) == list(range(9990, 10000))
+    assert list(log.received_since(9999)["seq"]) == [9999]

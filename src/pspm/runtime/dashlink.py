@@ -278,10 +278,10 @@ class SideLink:
             self._cum[1] += float(e[:, cols.index("dEy")].sum())
             self._cum[2] += float(e[:, cols.index("dEd")].sum())
             self._n_ev = ev.n
-        sent = side.packets.sent_rows()[self._n_sent:]
-        self._n_sent += len(sent)
-        recv = side.packets.received_rows()[self._n_recv:]
-        self._n_recv += len(recv)
+        sent = side.packets.sent_since(self._n_sent)
+        self._n_sent = side.packets.n_sent
+        recv = side.packets.received_since(self._n_recv)
+        self._n_recv = side.packets.n_received
         n = side.n
         x = row[self._idx[1:1 + n]]
         yb = row[self._idx[1 + 3 * n:1 + 4 * n]]

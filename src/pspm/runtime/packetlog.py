@@ -36,10 +36,11 @@ _RECV = np.dtype([("session", "u8"), ("seq", "i8"), ("t_arrival", "f8")])
 
 
 class _Rows:
-    """A growing structured array (amortised O(1) appends)."""
+    """A growing structured array (amortised O(1) appends); ``trim`` forgets all but the latest
+    rows (``base``: the number of rows forgotten, the global index of the first one kept)."""
 
     def __init__(self, dtype, cap=1024):
-        self.a, self.n = np.zeros(cap, dtype), 0
+        self.a, self.n, self.base = np.zeros(cap, dtype), 0, 0
 
     def add(self, *values):
         if self.n == len(self.a):
@@ -49,6 +50,16 @@ class _Rows:
 
     def data(self):
         return self.a[:self.n]
+
+    def since(self, i):
+        """The rows of global index >= ``i`` still kept."""
+        return self.a[max(i - self.base, 0):self.n]
+
+    def trim(self, keep):
+        if self.n > 2 * keep:
+            drop = self.n - keep
+            self.a[:keep] = self.a[drop:self.n]
+            self.n, self.base = keep, self.base + drop
 
 
 class PacketLog:
@@ -91,12 +102,38 @@ class PacketLog:
         return False
 
     def sent_rows(self):
-        """Structured array of the packets emitted: sent, session, seq, t_send [s], dE [J]."""
+        """Structured array of the packets emitted: sent, session, seq, t_send [s], dE [J] (since
+        the last ``trim``)."""
         return self._sent.data()
 
     def received_rows(self):
-        """Structured array of the authenticated copies received: session, seq, t_arrival [s]."""
+        """Structured array of the packets received (their first authenticated copy): session,
+        seq, t_arrival [s] (since the last ``trim``)."""
         return self._recv.data()
+
+    @property
+    def n_sent(self):
+        """Packets emitted, all of them (trimmed ones included)."""
+        return self._sent.base + self._sent.n
+
+    @property
+    def n_received(self):
+        """Packets received, all of them (trimmed ones included)."""
+        return self._recv.base + self._recv.n
+
+    def sent_since(self, i):
+        """The rows of the packets emitted from the ``i``-th on (those still kept)."""
+        return self._sent.since(i)
+
+    def received_since(self, i):
+        """The rows of the packets received from the ``i``-th on (those still kept)."""
+        return self._recv.since(i)
+
+    def trim(self, keep=RECENT):
+        """Forget all but the latest ``keep`` rows of each log (once they are on disk: the
+        memory of a run of hours stays bounded); ``write`` then writes only what is kept."""
+        self._sent.trim(keep)
+        self._recv.trim(keep)
 
     def write(self, out):
         """``packets_sent.csv`` and ``packets_received.csv`` into the directory ``out``."""

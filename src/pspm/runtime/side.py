@@ -561,16 +561,13 @@ class Side:
             for row in tab:
                 st["events"].add(row)
             self._logged[0] = m
-        sent = self.packets.sent_rows()
-        for i in range(self._logged[1], len(sent)):
-            q = sent[i]
+        pk = self.packets
+        for i, q in enumerate(pk.sent_since(self._logged[1]), self._logged[1]):
             st["sent"].add((i, f"{int(q['session']):016x}" if q["sent"] else "", int(q["seq"]), q["t_send"], q["dE"]))
-        self._logged[1] = len(sent)
-        rec = self.packets.received_rows()
-        for i in range(self._logged[2], len(rec)):
-            q = rec[i]
+        self._logged[1] = pk.n_sent
+        for q in pk.received_since(self._logged[2]):
             st["received"].add((f"{int(q['session']):016x}", int(q["seq"]), q["t_arrival"]))
-        self._logged[2] = len(rec)
+        self._logged[2] = pk.n_received
         if final or logs.due(now):
             try:
                 logs.flush(now)
@@ -578,6 +575,7 @@ class Side:
                 if self.fault is None:
                     self.fault = f"run directory not writable, the run stops: {exc}"
                 self.stop = True
+            pk.trim()                 # on disk (or the run stops): memory bounded for hours
 
     def write_summary(self, out, metrics, *, aborted=None):
         """Write summary.json alone (atomically): at the start of a run, ``aborted`` says that a
