@@ -5,7 +5,7 @@ issue asks):
 - a genuine direct keyed pair (``teleop-demo``, ``stabilize-echo``, echo on: both reservoirs
   full bounce their overflow) never trips its own ledger;
 - junk hellos at 1,000/s from the peer's address do not delay the genuine handshake by more
-  than one retry;
+  than one retry; a forged reply ahead of every genuine one changes nothing;
 - SIGKILL leaves every file parseable up to its last second; a full disk (a small tmpfs) stops
   the run with one line and a summary that says so;
 - ``--insecure`` warns; a side with the wrong key says why it has no session; an oversized key
@@ -137,6 +137,50 @@ def Transport_hello(key, cfg):
     from pspm.runtime.session import Transport
     t = Transport(key, initiator=True, prologue=wire.prologue(cfg), dof=cfg["dof"], wall_ns=lambda: 10 ** 18)
     return t.poll(0.0)[0]
+
+
+# -- 3: a forged reply changes nothing ------------------------------------------------------------
+def test_a_forged_reply_ahead_of_every_genuine_one_changes_nothing(tmp_path):
+    """An injector that sees the master's hellos (the session id is in clear) but cannot drop
+    them answers each first with a forged reply; the genuine slave's reply follows.  The master
+    still makes its session.  Before, each forged reply voided the pending
+    handshake: 0 sessions (7 of 7 handshakes voided in the issue)."""
+    cfg = resolve("teleop-demo")
+    port, peer_port = free_ports(2)
+    env, key = key_env()
+    out = tmp_path / "master"
+    p = start(side_cmd("master", port, peer_port, out, duration=4, progress=True), env, tmp_path / "master.log")
+    sl = Peer(peer_port, port, key, initiator=False, cfg=cfg)
+    forged = 0
+    try:
+        t_end = time.monotonic() + HANG
+        while p.poll() is None and time.monotonic() < t_end:
+            try:
+                data = sl.sock.recv(4096)
+            except BlockingIOError:
+                if sl.t.live is not None:
+                    sl.send((0.0,), 0.0)
+                time.sleep(0.003)
+                continue
+            sl.got.append(data)
+            if data[5] == wire.HELLO:
+                sid = data[8:16]
+                sl.send_raw(data[:4] + bytes([wire.VERSION, wire.REPLY]) + data[6:8] + sid
+                            + os.urandom(wire.REPLY_SIZE - 16), record=False)
+                forged += 1
+            reason, pkt, reply = sl.t.receive(data, time.monotonic())
+            if reply is not None:
+                sl.send_raw(reply)
+        code = finish(p)
+    finally:
+        stop_all([p])
+        sl.close()
+    assert code == 0, (tmp_path / "master.log").read_text()
+    m = summary(out)["metrics"]
+    assert forged >= 1
+    assert m["transport"]["sessions"] >= 1 and m["decode"]["ok"] > 50, m["transport"]
+    assert m["decode"]["mac"] >= forged - 1                   # every forged reply dropped on its MAC
+    # (no count of hellos is asserted: a loaded host may delay the test's answers past RETRY)
 
 
 # -- 5: crash-safe logs ------------------------------------------------------------------------------
