@@ -491,7 +491,7 @@ def test_master_killed_and_restarted_slave_follows_new_session(tmp_path, verify_
         assert finish(m1) == -signal.SIGKILL
         # it died without a last write: its summary is the one written at the start (issue 23)
         s1 = summary(tmp_path / "master1")
-        assert s1["aborted"] is True and s1["reason"].startswith("killed")
+        assert s1["aborted"] is True and s1["reason"].startswith("not finished")
         accepted_before = progress(tmp_path / "slave")["accepted"]
         m2 = start(side_cmd("master", p_master, r_master, tmp_path / "master2", *scenario_sets, duration=3,
                             progress=True), env, tmp_path / "master2.log")

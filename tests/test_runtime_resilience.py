@@ -185,7 +185,7 @@ def test_a_forged_reply_ahead_of_every_genuine_one_changes_nothing(tmp_path):
 
 # -- 5: crash-safe logs ------------------------------------------------------------------------------
 def test_sigkill_leaves_every_file_parseable_up_to_its_last_second(tmp_path):
-    """kill -9 at ~2.5 s of a 10 s run: summary.json (written first) says the run was killed;
+    """kill -9 at ~2.5 s of a 10 s run: summary.json (written first) says the run did not finish;
     servo.csv, events.csv and the packet logs hold whole rows up to within a second of the
     last progress record (both on the side's clock).  Before: an empty directory."""
     pm, ps = free_ports(2)
@@ -203,7 +203,7 @@ def test_sigkill_leaves_every_file_parseable_up_to_its_last_second(tmp_path):
     finally:
         stop_all(procs)
     s = json.loads((out / "summary.json").read_text())
-    assert s["aborted"] is True and s["reason"].startswith("killed"), s["reason"]
+    assert s["aborted"] is True and s["reason"].startswith("not finished"), s["reason"]
     assert s["side"] == 2 and s["metrics"] is not None
     h, rows = parse_csv(out / "servo.csv")
     assert h[0] == "t"

@@ -100,7 +100,8 @@ def side_main(args):
 
 
 #: summary.json's reason while the run goes on: left there only by a run that was killed
-KILLED = "killed (SIGKILL, OOM, power loss): summary.json was written at the start and never rewritten"
+KILLED = ("not finished: still running, or killed (SIGKILL, OOM, power loss) before summary.json was rewritten; "
+          "the CSV files hold the run up to its last second")
 
 
 def _side_run(s, args, out):
