@@ -215,3 +215,65 @@ def test_a_busy_port_is_one_line(tmp_path):
     with FoxgloveLive(roles=("master",), port=0) as a:
         with pytest.raises(OSError, match=r"^--foxglove: the bridge did not start: .*"):
             FoxgloveLive(roles=("master",), port=a.port)
+
+
+# -- issue 26 (left by 23): off loopback, the dashboard's token rule ------------------------------
+def test_off_loopback_the_bridge_wants_the_token(tmp_path):
+    """``--foxglove-host 0.0.0.0``: the URL carries a token; a WebSocket without it, or with a
+    wrong one, gets 403 before a byte reaches the SDK's server; with it, the Foxglove protocol's
+    serverInfo arrives.  On loopback (the default) no token."""
+    with FoxgloveLive(roles=("master",), port=0) as fl:
+        assert fl.token is None and "token" not in fl.url and fl.url.startswith("ws://127.0.0.1:")
+    with FoxgloveLive(roles=("master",), port=0, host="0.0.0.0") as fl:
+        assert fl.token and fl.url.endswith(f"/?token={fl.token}")
+
+        async def connect(query):
+            async with websockets.connect(f"ws://127.0.0.1:{fl.port}/{query}", subprotocols=[PROTOCOL],
+                                          open_timeout=20) as ws:
+                return json.loads(await asyncio.wait_for(ws.recv(), 20))
+
+        for query in ("", "?token=", f"?token={fl.token}x", f"?x=1&token={fl.token[:-1]}"):
+            with pytest.raises(websockets.exceptions.InvalidStatus) as e:
+                asyncio.run(connect(query))
+            assert e.value.response.status_code == 403, query
+        assert asyncio.run(connect(f"?token={fl.token}"))["op"] == "serverInfo"
+
+
+def test_the_gate_refuses_heads_it_cannot_read():
+    """Raw TCP at the gate: garbage, a head without its end, or no token: 403 and closed; the
+    backend never sees a byte of them."""
+    from pspm.interop.foxglove_live import TokenGate
+
+    seen = []
+    backend = socket.socket()
+    backend.bind(("127.0.0.1", 0))
+    backend.listen(8)
+    backend.settimeout(0.2)
+    gate = TokenGate("127.0.0.1", 0, backend.getsockname()[1], "s3cret").start()
+    try:
+        for raw in (b"\x00\x01garbage\r\n\r\n", b"GET / HTTP/1.1\r\nHost: x\r\n\r\n",
+                    b"GET /?token=wrong HTTP/1.1\r\n\r\n", b"GET /?token=s3cret\r\n\r\n"):
+            with socket.create_connection(("127.0.0.1", gate.port), timeout=10) as c:
+                c.sendall(raw)
+                got = b""
+                while True:
+                    chunk = c.recv(4096)
+                    if not chunk:
+                        break
+                    got += chunk
+            assert got.startswith(b"HTTP/1.1 403 Forbidden"), (raw, got)
+        with pytest.raises(TimeoutError):
+            seen.append(backend.accept())
+        with socket.create_connection(("127.0.0.1", gate.port), timeout=10) as c:
+            c.sendall(b"GET /ws?a=1&token=s3cret HTTP/1.1\r\nHost: x\r\n\r\nrest")
+            conn, _ = backend.accept()
+            conn.settimeout(10)
+            data = b""
+            while not data.endswith(b"rest"):
+                data += conn.recv(4096)
+            assert data.startswith(b"GET /ws?a=1 HTTP/1.1\r\n") and b"s3cret" not in data
+            conn.close()
+        assert (gate.accepted, gate.refused) == (1, 4)
+    finally:
+        gate.close()
+        backend.close()

@@ -228,9 +228,12 @@ def _dashboard_args(p):
                    "carries a random access token, and a request without it gets 403")
     p.add_argument("--open", action="store_true", help="with --dashboard: open the page in the web browser")
     p.add_argument("--foxglove", action="store_true", help="instead of --dashboard: stream the run live to Foxglove "
-                   "(a WebSocket server on 127.0.0.1; the 'foxglove' extra); the run starts at once")
+                   "(a WebSocket server, on 127.0.0.1 unless --foxglove-host; the 'foxglove' extra); the run starts at once")
     p.add_argument("--foxglove-port", type=_int_arg("--foxglove-port"), default=None, metavar="P",
                    help="with --foxglove: its TCP port (default 8766; 0: any free port)")
+    p.add_argument("--foxglove-host", default=None, metavar="H",
+                   help="with --foxglove: the address to listen on (default 127.0.0.1); anywhere but loopback the "
+                   "URL carries a random access token, and a connection without it gets 403")
 
 
 def _cmd_sweep(a):
@@ -304,9 +307,10 @@ def _cmd_teleop(a):
     dashboard = None
     if a.dashboard:
         dashboard = {"host": a.dashboard_host, "port": a.port, "open": a.open}
+    foxglove = {"port": a.foxglove_port, "host": a.foxglove_host} if fox_check(a) else None
     res, pair = teleop(a.scenario, a.out, overrides=a.set, seed=a.seed, partitions=parts, plot=not a.no_plot,
                        device=a.device, realtime=a.realtime, realtime_priority=a.realtime_priority,
-                       dashboard=dashboard, foxglove={"port": a.foxglove_port} if fox_check(a) else None)
+                       dashboard=dashboard, foxglove=foxglove)
     print(f"{res.config['name']}: {res.config['duration']:g} s in real time over UDP -> {a.out}")
     print(format_summary(pair["metrics"]))
     for d, st in pair["metrics"]["network"].items():

@@ -46,7 +46,7 @@ def teleop(scenario, out, *, overrides=(), seed=None, partitions=(), plot=True, 
     may use and the master to the one before (the same one on a single CPU).  ``dashboard``:
     None, or {"host", "port", "open"}: the live dashboard in a process of its own (its URL
     printed), the sides waiting for its Start, the relay taking its live channel changes.
-    ``foxglove``: None, or {"port"}: instead, the live Foxglove bridge (``pspm.interop.foxglove_live``)."""
+    ``foxglove``: None, or {"port", "host"}: instead, the live Foxglove bridge (``pspm.interop.foxglove_live``)."""
     from pspm.scenarios import ConfigError, resolve
 
     cfg = resolve(scenario, overrides, seed=seed)            # bad input fails here, before any process
@@ -62,7 +62,7 @@ def teleop(scenario, out, *, overrides=(), seed=None, partitions=(), plot=True, 
             if cfg["operator"]["mode"] == "mouse":
                 raise ConfigError("operator.mode: 'mouse' needs --dashboard (Foxglove has no pointer for the hand)")
             dash = stack.enter_context(FoxgloveLive(roles=("master", "slave"), port=foxglove.get("port"),
-                                                    python=python))
+                                                    host=foxglove.get("host"), python=python))
             print(f"foxglove: {dash.url} (open it in Foxglove: Open connection, Foxglove WebSocket)", flush=True)
         elif dashboard is not None:
             from pspm.dashboard import require
