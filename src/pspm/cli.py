@@ -228,7 +228,8 @@ def _dashboard_args(p):
                    "carries a random access token, and a request without it gets 403")
     p.add_argument("--open", action="store_true", help="with --dashboard: open the page in the web browser")
     p.add_argument("--foxglove", action="store_true", help="instead of --dashboard: stream the run live to Foxglove "
-                   "(a WebSocket server, on 127.0.0.1 unless --foxglove-host; the 'foxglove' extra); the run starts at once")
+                   "(a WebSocket server, on 127.0.0.1 unless --foxglove-host; the 'foxglove' extra); the run "
+                   "starts at once")
     p.add_argument("--foxglove-port", type=_int_arg("--foxglove-port"), default=None, metavar="P",
                    help="with --foxglove: its TCP port (default 8766; 0: any free port)")
     p.add_argument("--foxglove-host", default=None, metavar="H",
