@@ -10,7 +10,7 @@ loop sleeps, then spins for the last fraction of a period.  A simulated device k
 physics exact across a host stall (the missed ticks are run back to back in simulated time); a
 real device skips the missed ticks.  Deadline misses are counted either way.
 
-The network side (the helpers around ``run``): wire format 2 through
+The network side (the helpers around ``run``): wire format 3 through
 ``session.Transport`` (the master initiates the handshake), a connected socket with a large
 receive buffer, a receive time budget per tick, a bounded list of held packets, the energy
 ``ledger`` between the receiver rule and the PSPM event, statistics in ring buffers.
@@ -18,10 +18,13 @@ receive buffer, a receive time budget per tick, a bounded list of held packets, 
 The output directory is the run contract of one side alone: summary.json (``"side"``, and
 ``"aborted"`` with its ``"reason"`` when the run did not finish), servo.csv with only this
 side's columns and ``t`` on the host clock, events.csv with its events, and the packet logs
-(``packetlog``: packets_sent.csv, every packet the loop emitted; packets_received.csv, every
-authenticated copy received) from which ``pspm teleop`` counts the pair's losses.  ``pspm.apps.side`` writes
-them in a ``finally``: an exception, a fault or a signal (SIGINT, SIGTERM, SIGHUP) never loses
-the run.
+(``packetlog``: packets_sent.csv, every packet the loop emitted; packets_received.csv, the
+first authenticated copy of every packet received) from which ``pspm teleop`` counts the pair's
+losses.  ``pspm.apps.side`` writes summary.json first and has the loop stream the CSV files as
+it runs (``stream_to``, ``runlog``: whole rows on disk at least twice a second, so a SIGKILL
+loses at most the last second), then completes them and rewrites the summary in a ``finally``:
+an exception, a fault or a signal (SIGINT, SIGTERM, SIGHUP) never loses the run, and a full
+disk stops it with a fault.
 """
 import gc
 import os
@@ -38,12 +41,13 @@ from pspm.network.channel import ACCEPT
 from pspm.runtime import wire
 from pspm.runtime.devices import DEVICES, SIDE_NAMES
 from pspm.runtime.ledger import INSECURE_EVENT_CAP, INSECURE_POWER_CAP, EnergyLedger
-from pspm.runtime.packetlog import PacketLog
+from pspm.runtime.packetlog import RECEIVED_COLS, RECEIVED_FILE, SENT_COLS, SENT_FILE, PacketLog
 from pspm.runtime.receiver import Receiver
 from pspm.runtime.ring import Ring
+from pspm.runtime.runlog import LogFull, RunLogs
 from pspm.runtime.session import Transport
 from pspm.sim.model import axes
-from pspm.sim.output import SERVO_AXES, axis_names, side_events_table, write_csv, write_json
+from pspm.sim.output import FMT, SERVO_AXES, axis_names, side_events_table, write_csv, write_json
 
 SPIN = 0.3e-3          # spin (busy-wait) for the last 0.3 ms before a deadline [s]
 #: most datagrams read per tick: a flood (of garbage or not) cannot hold the servo loop in
@@ -61,6 +65,10 @@ HOLD_CAP = 256
 #: tick that reaches its send time, so nothing is credited before it was sent; one stamped more
 #: than HOLD_MAX [s] ahead comes from a machine with another clock and is taken at once
 HOLD_MAX = 0.5
+#: [s] of a run without a session after which the side says why it may have none (``say``)
+NO_SESSION_AFTER = 5.0
+#: [bytes] held on the run directory's disk for the final summary.json (``stream_to``)
+RESERVE = 1 << 16
 
 
 class SideFault(RuntimeError):
@@ -68,13 +76,18 @@ class SideFault(RuntimeError):
 
 
 class _Table:
-    """Rows of floats appended one at a time into a growing array."""
+    """Rows of floats appended one at a time into a growing array (``ring``: a fixed one reused,
+    for rows that are streamed to disk as they are made: memory bounded for a run of hours)."""
 
-    def __init__(self, cols, cap=4096):
-        self.cols, self.n = list(cols), 0
+    def __init__(self, cols, cap=4096, ring=False):
+        self.cols, self.n, self.ring = list(cols), 0, ring
         self.a = np.zeros((cap, len(cols)))
 
     def row(self):
+        if self.ring:
+            r = self.a[self.n % len(self.a)]
+            self.n += 1
+            return r
         if self.n == len(self.a):
             self.a = np.concatenate([self.a, np.zeros_like(self.a)])
         r = self.a[self.n]
@@ -215,6 +228,11 @@ class Side:
         self.pending = []         # decoded packets not yet due (sent after the current tick time)
         self.accept_t = None      # (first, last) tick time of an accepted packet [s]
         self.cut_ticks = 0        # ticks booked with a watchdog cut
+        self._log_dir = None      # ``stream_to``: the run directory the loop writes as it runs
+        self._logs = None         # its RunLogs while the loop runs
+        self._logged = [0, 0, 0]  # events, packets sent, packets received already streamed
+        self.no_session_said = False
+        self.say = None           # callable(str): one line for the operator (``pspm side``: stderr)
 
     # -- the side controller's state, read by the dashboard, the progress file and the metrics
     @property
@@ -464,7 +482,108 @@ class Side:
             return
         self.sent += 1
         self.packets.sent(self.transport.live.sid, self.transport.live.next_seq - 1, t, dE)
+        self.ledger.sent(t, dE)       # what may come back as echo: outside the cap on net inflow
         self._sendraw(data)
+
+    def no_session_reason(self, elapsed):
+        """One line: why there is no session after ``elapsed`` [s], from what arrived."""
+        d = self.decode_stats.as_dict()
+        peer = f"{self.peer[0]}:{self.peer[1]}"
+        got = self.decode_stats.received
+        head = f"no session after {elapsed:.0f} s"
+        if got == 0:
+            what = "sent hellos" if self.side == 1 else "waited for hellos"
+            return (f"{head}: nothing at all arrived from the peer {peer} ({what}; "
+                    f"{self.send_errors} sends refused): is the other side running, and are --peer and --bind right?")
+        if d["version"] or d["dof"]:
+            return (f"{head}: {d['version']} datagrams of another wire version and {d['dof']} of another dof "
+                    f"from {peer}: both sides must run the same pspm and scenario")
+        bad = d["mac"] + d["auth"]
+        if bad:
+            return (f"{head}: {bad} handshake or data datagrams from {peer} failed authentication (mac {d['mac']}: "
+                    f"another key; auth {d['auth']}: the same key, another scenario or settings): check --key-file / "
+                    f"PSPM_KEY and the scenario on both sides")
+        return (f"{head}: {got} datagrams from {peer}, none completing a handshake "
+                f"({ {k: v for k, v in d.items() if v} }): is the peer the other role (master <-> slave)?")
+
+    # -- crash-safe logs ---------------------------------------------------------------------
+    def stream_to(self, out):
+        """Have ``run`` write servo.csv, events.csv and the packet logs of ``out`` as it runs
+        (``runlog``: whole rows, on disk at least every ``runlog.FLUSH`` s), so that a SIGKILL
+        loses at most the last second; ``write`` then only completes them.  Room for the final
+        summary is held in ``out/.reserve`` (``RESERVE`` bytes) until then: a disk that fills up
+        during the run still gets the summary that says so."""
+        self._log_dir = Path(out)
+        self._log_dir.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self._log_dir / ".reserve", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        try:
+            os.posix_fallocate(fd, 0, RESERVE)
+        except OSError:
+            pass                  # no room even for it, or no fallocate: the run fails at its first write
+        finally:
+            os.close(fd)
+
+    def _release_reserve(self):
+        if self._log_dir is not None:
+            try:
+                os.unlink(self._log_dir / ".reserve")
+            except OSError:
+                pass
+
+    def _open_logs(self):
+        out = self._log_dir
+        out.mkdir(parents=True, exist_ok=True)
+        logs = RunLogs()
+        cols = self.servo.cols
+        logs.open("servo", out / "servo.csv", cols, ["%.17g" if c == "t" else FMT for c in cols])
+        ecols = self.events.cols
+        logs.open("events", out / "events.csv", ecols,
+                  ["%d" if c in ("side", "k") else "%.17g" if c == "t" else FMT for c in ecols])
+        logs.open("sent", out / SENT_FILE, SENT_COLS, ["%d", "%s", "%d", "%.17g", "%.17g"])
+        logs.open("received", out / RECEIVED_FILE, RECEIVED_COLS, ["%s", "%d", "%.17g"])
+        self._logs = logs
+        self.servo = _Table(cols, cap=4096, ring=True)    # the rows are on disk: no copy of the run in memory
+
+    def _stream(self, now, servo_row=None, final=False):
+        """Hand the rows made since the last call to the run's streams; flush when due (or
+        ``final``).  A write the disk refuses stops the run with a fault (``LogFull``)."""
+        logs = self._logs
+        if logs is None or logs.failed is not None:
+            return
+        st = logs.streams
+        if servo_row is not None:
+            st["servo"].add(servo_row)
+        m = int(self.st.fl[ctl.F_NEV])
+        if m > self._logged[0]:
+            e = ctl.event_log(self.st)
+            i = self._logged[0]
+            _, tab = side_events_table(self.side, {k: v[i:m] for k, v in e.items()}, self.n)
+            for row in tab:
+                st["events"].add(row)
+            self._logged[0] = m
+        pk = self.packets
+        for i, q in enumerate(pk.sent_since(self._logged[1]), self._logged[1]):
+            st["sent"].add((i, f"{int(q['session']):016x}" if q["sent"] else "", int(q["seq"]), q["t_send"], q["dE"]))
+        self._logged[1] = pk.n_sent
+        for q in pk.received_since(self._logged[2]):
+            st["received"].add((f"{int(q['session']):016x}", int(q["seq"]), q["t_arrival"]))
+        self._logged[2] = pk.n_received
+        if final or logs.due(now):
+            try:
+                logs.flush(now)
+            except LogFull as exc:
+                if self.fault is None:
+                    self.fault = f"run directory not writable, the run stops: {exc}"
+                self.stop = True
+            pk.trim()                 # on disk (or the run stops): memory bounded for hours
+
+    def write_summary(self, out, metrics, *, aborted=None):
+        """Write summary.json alone (atomically): at the start of a run, ``aborted`` says that a
+        run which never rewrites it was killed; ``write`` rewrites it at the end."""
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        write_json(out / "summary.json", {"scenario": self.cfg["name"], "side": self.side, "config": self.cfg,
+                                          "aborted": aborted is not None, "reason": aborted, "metrics": metrics})
 
     # -- the loop --------------------------------------------------------------------------
     def run(self, *, duration=None, progress=None):
@@ -482,6 +601,12 @@ class Side:
         self._frozen = True
         if self.realtime is not None:
             self.realtime.enter()
+        if self._log_dir is not None:
+            try:
+                self._open_logs()
+            except LogFull as exc:
+                self.fault = f"run directory not writable, the run stops: {exc}"
+                raise SideFault(self.fault) from None
         dev.start()
         n_ticks = int(round(duration / Ts)) + 1
         # the controller's state, its event log sized for an event per tick of the run at most
@@ -558,6 +683,12 @@ class Side:
             r[-1] = 1.0 if self.enabled else 0.0
             if self.link is not None:
                 self.link.tick(self, r, it)
+            if self._logs is not None:
+                self._stream(now, r)
+            if (not self.no_session_said and self.transport.live is None and self.say is not None
+                    and t - t0 >= NO_SESSION_AFTER):
+                self.no_session_said = True
+                self.say(self.no_session_reason(t - t0))
             if dev.simulated:
                 dev.advance()
             if progress is not None and now >= next_progress:
@@ -601,11 +732,24 @@ class Side:
 
     def write(self, out, metrics, *, aborted=None):
         """Write the per-side run directory (summary.json, servo.csv, events.csv, the packet logs); ``aborted``:
-        why the run did not finish (None: it did)."""
+        why the run did not finish (None: it did).  After a streamed run (``stream_to``) the logs
+        are only completed (their last rows flushed, closed) and the summary rewritten.  Raises
+        ``OSError`` (``LogFull``: one line naming the file) when the disk refuses."""
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        write_csv(out / "servo.csv", self.servo.cols, self.servo.data())
-        write_csv(out / "events.csv", self.events.cols, self.events.data())      # sim.output's schema
-        self.packets.write(out)
-        write_json(out / "summary.json", {"scenario": self.cfg["name"], "side": self.side, "config": self.cfg,
-                                          "aborted": aborted is not None, "reason": aborted, "metrics": metrics})
+        try:
+            if self._logs is not None:
+                try:
+                    self._stream(None, final=True)
+                finally:
+                    self._logs.close()
+            else:
+                write_csv(out / "servo.csv", self.servo.cols, self.servo.data())
+                write_csv(out / "events.csv", self.events.cols, self.events.data())      # sim.output's schema
+                self.packets.write(out)
+        finally:
+            # the summary last, whatever happened to the logs, in the room held for it
+            self._release_reserve()
+            if self._logs is not None and self._logs.failed is not None and not (aborted or "").startswith("fault"):
+                aborted = f"fault: {self.fault}"      # the last flush failed: the summary says so
+            self.write_summary(out, metrics, aborted=aborted)
