@@ -80,6 +80,7 @@ def public_callables():
                 elif inspect.isfunction(member):
                     out.append((f"{name}.{attr}", member, None))
     out.append(("Side", Side.__init__, inspect.getdoc(Side)))
+    out.append(("Side.run", Side.run, None))
     out += [("run_figure", run_figure, None), ("compare_figure", compare_figure, None)]
     return out
 

@@ -587,7 +587,22 @@ class Side:
 
     # -- the loop --------------------------------------------------------------------------
     def run(self, *, duration=None, progress=None):
-        """Run the servo loop for ``duration`` [s] (default: the scenario's) or until ``stop``."""
+        """Run the servo loop for ``duration`` [s] (default: the scenario's) or until ``stop``.
+
+        Parameters
+        ----------
+        duration : float, optional
+            How long to run [s] on the side's clock (None: the scenario's ``duration``).
+        progress : callable, optional
+            Called about twice a second as ``progress(side, elapsed)`` (elapsed [s] since the loop
+            started), e.g. to write ``progress.json``.
+
+        Returns
+        -------
+        dict
+            The side's metrics (``metrics``: ticks, events, servo period percentiles [s],
+            energies [J], the transport's and the ledger's counters).
+        """
         n, Ts = self.n, self.Ts
         duration = self.cfg["duration"] if duration is None else duration
         dev = self.dev
