@@ -180,9 +180,14 @@ def compare(scenario, out, *, methods=DEFAULT_METHODS, seed=None, overrides=(), 
     repeat : int
         Timed runs of each method's compiled loop (best is reported).
     """
+    from pspm.sim import jitcache
     from pspm.sim.output import write_run
+    from pspm.sim.run import compiles_due
 
     cfgs = resolve_methods(scenario, methods, overrides, seed)   # every config valid before anything is written
+    due = compiles_due([(cfgs[m], m) for m in methods]) if not jitcache.told() else 0
+    if due:                            # one notice for the methods' compiles together
+        jitcache.announce(jitcache.estimate(due))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows, results = [], {}

@@ -663,10 +663,22 @@ def find_verifier():
     return None
 
 
+def _show_compile(line):
+    """A compile's notice (``sim.jitcache``) in the progress line of the step that compiles."""
+    print(f" ({line})", end="", flush=True)
+
+
 def reproduce(out, *, seed=None, names=SCENARIOS, compare_names=None):
     """Run the scenarios into ``out`` and write ``out/report.md``; True if every claim passes.
     ``compare_names``: the scenarios of the comparison section (None: ``COMPARE_SCENARIOS``; ()
-    none)."""
+    none).  A step that must compile the simulation core says so in its progress line."""
+    from pspm.sim import jitcache
+
+    with jitcache.showing(_show_compile):
+        return _reproduce(out, seed=seed, names=names, compare_names=compare_names)
+
+
+def _reproduce(out, *, seed, names, compare_names):
     from pspm.runner import run_scenario
 
     out = Path(out)

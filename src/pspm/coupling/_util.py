@@ -20,12 +20,16 @@ from numba.core.errors import NumbaIRAssumptionWarning
 warnings.filterwarnings("ignore", category=NumbaIRAssumptionWarning)
 
 #: the decorator of the per-tick hooks of a coupling method (no allocation, no array returned)
-hook = njit(cache=True, error_model="numpy", inline="always")
+hook = njit(cache=True, error_model="numpy", _nrt=False)
 #: a plain compiled function, for what allocates or runs rarely
 rare = njit(cache=True, error_model="numpy")
+#: a small part of the hooks, inlined into them (numba's inlining costs compile time in proportion
+#: to what it inlines into); also what returns views of its arguments (a record of them), which
+#: must be reference-counted where its caller counts
+part = njit(cache=True, error_model="numpy", inline="always")
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def copy(dst, src):
     """dst[i] = src[i] for the n entries of two (n,) arrays."""
     for i in range(dst.shape[0]):

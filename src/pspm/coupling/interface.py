@@ -21,11 +21,6 @@ def _mod(P):
 
 
 # The stubs below are what the loop calls; numba replaces each by the overload of its method.
-def make_state(md, P, n_sent, log):
-    """The method's initial ``State`` (``n_sent`` (2,) packets per side; logs if ``log``)."""
-    raise NotImplementedError("compiled code only")
-
-
 def init(md, P, S, s, r):
     """The first reading r (n,) [m] of side s."""
     raise NotImplementedError("compiled code only")
@@ -75,15 +70,6 @@ def ve_ybar(md, P, S, out):
 def ve_dissipate(md, P, S, d):
     """Haptic mode: the proxy's damper dissipated d [J] over a VE step."""
     raise NotImplementedError("compiled code only")
-
-
-@overload(make_state, inline="always")
-def _make_state(md, P, n_sent, log):
-    f = _mod(P).make_state
-
-    def impl(md, P, n_sent, log):
-        return f(md, P, n_sent, log)
-    return impl
 
 
 @overload(init, inline="always")

@@ -30,7 +30,7 @@ from pspm.core.side import (
     SideParams,
     SideState,
 )
-from pspm.coupling._util import copy, hook, rare
+from pspm.coupling._util import copy, hook, part
 from pspm.network.iir import iir_alpha
 
 #: The two sides' ``core.side.SideParams`` (``side_params``), stacked: per side (2, n)
@@ -88,14 +88,13 @@ def params(cfg, md):
                   every=two("every", np.bool_))
 
 
-@hook
+@part
 def side_of(P, s):
     """Side s's ``core.side.SideParams``."""
     return SideParams(P.K[s], P.B[s], P.enc[s], P.has_enc[s], P.E0[s], P.Ebar[s], P.enabled, P.echo, P.iir[s],
                       P.alpha[s], P.period_ticks, P.dmin_mode[s], P.sampling[s], P.every[s])
 
 
-@rare
 def make_state(md, P, n_sent, log):
     n = md.x0.shape[1]
     nK = md.ve_t.shape[0] if md.haptic else 0
@@ -109,7 +108,7 @@ def make_state(md, P, n_sent, log):
     return State(sc=sc, vec=vec, fl=fl, evf=evf, evx=evx, sent_x=np.zeros((2, m, n)), sent_dE=np.zeros((2, m)))
 
 
-@hook
+@part
 def _side(S, s):
     """Side s's ``SideState`` (views of the stacked arrays)."""
     return SideState(S.sc[s], S.vec[s], S.fl[s], S.evf[s], S.evx[s])

@@ -24,7 +24,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from pspm.coupling._util import copy, hook, rare
+from pspm.coupling._util import copy, hook, part, rare
 from pspm.coupling.registry import Method, logged_results
 from pspm.schema import ConfigError, Spec
 
@@ -43,7 +43,6 @@ def params(cfg, md):
                   H_max=full(t["H_max"]), H_min=full(t["H_min"]), H_d=full(t["H_d"]), share=float(t["share"]))
 
 
-@rare
 def make_state(md, P, n_sent, log):
     n = md.x0.shape[1]
     m = n_sent.max() + 1
@@ -54,7 +53,7 @@ def make_state(md, P, n_sent, log):
                  sent_x=np.zeros((2, m, n)), sent_dH=np.zeros((2, m)))
 
 
-@hook
+@part
 def _add(P, S, s, e):
     """The tank of side s gains (e > 0) or gives (e < 0) e [J]: a gain pays a debt first, a
     loss the tank cannot cover is a debt; above H_max the energy is dissipated."""

@@ -42,7 +42,7 @@ import numpy as np
 
 from pspm.core.pspm import spring_energy
 from pspm.core.sampled import held_dissipation
-from pspm.coupling._util import copy, hook, rare
+from pspm.coupling._util import copy, hook, part, rare
 from pspm.coupling.registry import Method, logged_results
 from pspm.schema import Spec
 
@@ -64,7 +64,6 @@ def params(cfg, md):
                   reserve=np.full(2, float(t["reserve"])), reflection=bool(t["reflection"]))
 
 
-@rare
 def make_state(md, P, n_sent, log):
     n = md.x0.shape[1]
     m = n_sent.max() + 1
@@ -76,7 +75,7 @@ def make_state(md, P, n_sent, log):
                  n_ev=np.zeros(2, np.int64), sent_x=np.zeros((2, m, n)), sent_T=np.zeros((2, m)))
 
 
-@hook
+@part
 def _credit(S, s, e):
     """Energy e >= 0 [J] arrives at side s: it pays a debt first."""
     pay = min(e, S.debt[s])
@@ -84,7 +83,7 @@ def _credit(S, s, e):
     S.E[s] += e - pay
 
 
-@hook
+@part
 def _spend(S, s, e):
     """Side s spends e >= 0 [J]: the reserve first, then the credit; what they lack is a debt."""
     r = min(e, S.R[s])
@@ -95,7 +94,7 @@ def _spend(S, s, e):
     S.debt[s] += e - c
 
 
-@hook
+@part
 def _put(P, S, s, e):
     """Energy e >= 0 [J] enters the TDPN at side s's port: into the reserve (reflection), up to
     its size, the rest transmitted (cumulative T); a debt is paid first."""
@@ -111,7 +110,7 @@ def _put(P, S, s, e):
     S.T[s] += e
 
 
-@hook
+@part
 def _pay_from_spring(md, S, s, r, ybar):
     """A debt: the passivity controller moves ybar toward the robot, x + sqrt(1 - mu)-scaled, so
     that the spring gives up as much energy as is owed (at most all it holds): the series damper

@@ -47,7 +47,7 @@ from collections import namedtuple
 import numpy as np
 
 from pspm.core.pspm import spring_energy
-from pspm.coupling._util import copy, hook, rare
+from pspm.coupling._util import copy, hook, part, rare
 from pspm.coupling.registry import Method, logged_results
 from pspm.schema import Spec
 
@@ -68,7 +68,6 @@ def params(cfg, md):
                   C_max=np.full(2, cap), period=float(cfg["network"]["period"]))
 
 
-@rare
 def make_state(md, P, n_sent, log):
     n = md.x0.shape[1]
     m = n_sent.max() + 1
@@ -83,7 +82,7 @@ def make_state(md, P, n_sent, log):
                  sent_U=np.zeros((2, m, n)), sent_E=np.zeros((2, m)), sent_t=np.zeros((2, m)))
 
 
-@hook
+@part
 def _credit(P, S, s, e):
     """Wave energy e >= 0 [J] received: a debt first; beyond the capacity it is dissipated."""
     pay = min(e, S.debt[s])
@@ -94,14 +93,14 @@ def _credit(P, S, s, e):
         S.C[s] = P.C_max[s]
 
 
-@hook
+@part
 def _charge(S, s, e):
     c = min(e, S.C[s])
     S.C[s] -= c
     S.debt[s] += e - c
 
 
-@hook
+@part
 def _pay_from_spring(md, P, S, s, r, y):
     """A debt: move the node toward the robot until the coupling's spring has given up the debt
     (at most all it holds).  Returns the energy paid [J]."""

@@ -90,7 +90,7 @@ def _minjerk(t0, t1, t):
     return s * s * s * (10.0 + s * (-15.0 + 6.0 * s)), 30.0 * s * s * (1.0 - s) * (1.0 - s) / T
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def hand_reference(kind, t0, t1, start, target, amp, freq, t, xh, vh):
     """Hand position xh [m] and velocity vh [m/s] (filled, shape (n,)) at time t [s] inside a
     phase [t0, t1] [s] of ``kind`` (``PHASE_KINDS``) from ``start`` (n,) [m] to ``target`` (n,)
@@ -144,7 +144,7 @@ def _cos_sin(a, memo, j):
     return memo[j + 1], memo[j + 2]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def hand_over_tick(kind, t0, t1, start, target, amp, freq, t, dt, xh_sub, vh_sub, memo):
     """The hand over one servo tick: it moves on continuously, so its reference is evaluated at
     the midpoint of every physics substep, t + (k + 1/2) dt.  Fills xh_sub, vh_sub (nsub, n)
@@ -241,7 +241,7 @@ def wall_force(side, xw, Kw, Bw, x, v):
     return 0.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def phase_advance(t, ph, ph_t1, ph_kind, ph_target, ph_amp, ph_freq, t0, start, x, xh, vh):
     """Move the operator script to the phase containing time t [s]; returns (ph, t0).
 

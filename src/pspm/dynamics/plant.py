@@ -63,7 +63,7 @@ def _axis_step(k, i, mi, bi, Fi, kh, bh, inv_free, hand, xh_sub, vh_sub, on_wall
     return xi, vi, wk, dd
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def plant_pair_tick(mp, fric, B, x, v, tau, hand, Kh, Bh, xh_sub, vh_sub, push, nopush, op_side,
                     w_on, w_axis, w_side, w_x, w_K, w_B, nsub, dt):
     """``plant_tick`` of both robots of a pair of 1-DOF point masses, their substeps interleaved
@@ -99,7 +99,7 @@ def plant_pair_tick(mp, fric, B, x, v, tau, hand, Kh, Bh, xh_sub, vh_sub, push, 
     return w0, d0, w1, d1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def plant_tick(s, model, mp, fric, B, x, v, tau, hand, Kh, Bh, xh_sub, vh_sub, push,
                wall, w_axis, w_side, w_x, w_K, w_B, nsub, dt, F0, Cd, vm, x0, v0, M):
     """Advance robot s: x[s], v[s] (in place) over nsub substeps of dt [s] with tau[s] held.

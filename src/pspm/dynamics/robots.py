@@ -49,7 +49,7 @@ def coriolis_matrix(model, mp, x, v, C):
         C[1, 0] = h * v[0]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def kinetic_energy(model, mp, x, v, M):
     """Kinetic energy 1/2 xd^T M(x) xd [J]; ``M`` is scratch space (n, n)."""
     mass_matrix(model, mp, x, M)

@@ -17,7 +17,7 @@ def velocity_alpha(cutoff, Ts):
     return 1.0 - math.exp(-2.0 * math.pi * cutoff * Ts)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def read_encoder(x, v, q, alpha, dt, first, r, vr):
     """Read a robot (in place: r, vr hold the previous reading on entry, the new one on exit).
 

@@ -52,7 +52,7 @@ def _wall_push(p0, p1, e, w_K, c):
     return 0.5 * w_K * p0 * p0 / (-e) - c * p0               # contact -> free (-e >= p0 > 0)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def wall_step(M2, B2, K2, ybar, x0, v0, T, f_ext, w_side, w_x, w_K, w_B):
     """One step of (7) on the wall's axis, with the wall force solved exactly with the step.
 

@@ -45,6 +45,8 @@ from pspm.dynamics.robots import kinetic_energy
 from pspm.dynamics.sensor import read_encoder
 from pspm.haptics.integrator import step_dissipation, ve_step
 from pspm.network.channel import ACCEPT, DUPLICATE, classify
+from pspm.sim import jitcache
+from pspm.sim.model import ModelH
 from pspm.sim.online import (
     F_EMIN,
     F_EXCESS,
@@ -91,7 +93,7 @@ Logs = namedtuple("Logs", ["x", "v", "f", "tau", "y", "ybar", "E", "ke", "W", "x
                            "vef", "vex"])
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _ext(md, s, i, grasp, push, xh, vh, xi, vi):
     """External force [N] on axis i of side s: the operator (impedance or push) and the wall."""
     f = 0.0
@@ -104,7 +106,7 @@ def _ext(md, s, i, grasp, push, xh, vh, xi, vi):
     return f
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def _receive(md, ch, P, S, s, limit, it, ptr, newest, seen, stats):
     """Take the packets sent by the other side that arrived by tick ``limit``; True if one
     newer than the newest accepted came (``newest[s]`` is then its sequence number).  ``it``
@@ -145,8 +147,11 @@ Data = namedtuple("Data", [
     "vh_sub", "start", "fcb", "M2", "xn", "vn", "fk", "zero", "memo", "xs2"])
 
 
-@njit(cache=True)
+# The records are allocated here, in Python: numpy's allocation compiles nothing (numba compiles
+# each np.zeros of each shape and dtype, and a function to build each record), and a run's
+# allocation is the same arrays either way.
 def make_data(md, ch):
+    """The loop's ``Data`` for a run of ``md`` over the channel ``ch`` (at rest at x0)."""
     n = md.x0.shape[1]
     has_enc = np.zeros(2, np.bool_)
     for s in range(2):
@@ -165,8 +170,8 @@ def make_data(md, ch):
         vn=np.zeros(n), fk=np.zeros(n), zero=np.zeros(n), memo=np.full(6, np.nan), xs2=np.zeros((2, n)))
 
 
-@njit(cache=True)
 def make_logs(md, log):
+    """The per-tick ``Logs`` of a run of ``md`` (``log`` False: one row, unused)."""
     n = md.x0.shape[1]
     N = md.n_ticks if log else 1
     nK = md.ve_t.shape[0] if (log and md.haptic) else 0
@@ -360,7 +365,92 @@ def _track_haptic(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
     _fold_tracking(A, x, last)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", _nrt=False)
+def _ve_updates(md, ch, P, S, D, lg, log, A, it, t, kv, n_ve):
+    """Haptic mode, servo tick ``it`` at t [s]: the VE's updates due by then from update ``kv`` on
+    (one, or several if T_k < the servo period), then side 2's servo row; returns (kv, n_ve): the
+    next update and the VE steps logged."""
+    n = md.x0.shape[1]
+    Ts = md.Ts
+    nK = md.ve_t.shape[0]
+    x, v, tau, yb1, xn, vn, fk, zero, M2 = D.x, D.v, D.tau, D.yb1, D.xn, D.vn, D.fk, D.zero, D.M2
+    yl, ybl, ptr, newest, seen, stats = D.yl, D.ybl, D.ptr, D.newest, D.seen, D.stats
+    K, B, w_axis, w_side, w_x, w_K, w_B, n_sent = md.K, md.B, md.w_axis, md.w_side, md.w_x, md.w_K, md.w_B, ch.n_sent
+    vw = md.w_on[1]
+    track = A.flags[G_ON]
+    # -- VE updates due by this tick (one, or several if T_k < the servo period)
+    while kv < nK and md.ve_t[kv] <= t + 1e-12:
+        if ve_tracked(A) and track and A.h[H_PEND] > 0.0 and md.ve_t[kv] > A.h[H_TROW] + A.h[H_EPS]:
+            _complete_row(A)          # the previous row's updates are all in
+        tk = md.ve_t[kv]
+        copy(x[1], xn); copy(v[1], vn)
+        lim = np.int64(np.floor(tk / Ts + 1e-9))
+        got = _receive(md, ch, P, S, 1, lim, it, ptr, newest, seen, stats)
+        method.ve_event(md, P, S, tk, got, newest[1], x[1], log)
+        if kv < n_sent[1]:
+            method.send(md, P, S, 1, kv, x[1])
+        Tk = md.ve_T[kv]
+        method.ve_ybar(md, P, S, yb1)
+        ve_step(M2, B[1], K[1], yb1, x[1], v[1], Tk, zero, w_axis[1], vw, w_side[1],
+                w_x[1], w_K[1], w_B[1], xn, vn, fk)                     # eq. (7)
+        method.ve_dissipate(md, P, S, step_dissipation(B[1], v[1], vn, Tk))
+        for i in range(n):
+            tau[1, i] = -B[1, i] * 0.5 * (v[1, i] + vn[i]) - K[1, i] * (0.5 * (x[1, i] + xn[i]) - yb1[i])
+        if ve_tracked(A) and track:
+            _track_ve(md, P, S, A, kv, x[1], v[1], yb1, xn, vn, fk, Tk, yl, ybl)
+        if log:
+            E, _, _, _ = method.log_values(md, P, S, 1, x[1], yl, ybl)
+            lg.vef[kv, VE_T] = tk; lg.vef[kv, VE_DT] = Tk; lg.vef[kv, VE_E] = E
+            copy(lg.vex[kv, VEX_X], x[1]); copy(lg.vex[kv, VEX_V], v[1]); copy(lg.vex[kv, VEX_XN], xn)
+            copy(lg.vex[kv, VEX_VN], vn); copy(lg.vex[kv, VEX_F], fk); copy(lg.vex[kv, VEX_YB], yb1)
+            n_ve = kv + 1
+        kv += 1
+    if ve_tracked(A) and track and A.h[H_PEND] > 0.0:
+        _complete_row(A)              # every update within its quarter period has run
+    if log:
+        copy(lg.x[1, it], x[1]); copy(lg.v[1, it], v[1]); copy(lg.f[1, it], fk); copy(lg.tau[1, it], tau[1])
+        E, Sv, Ni, No = method.log_values(md, P, S, 1, x[1], yl, ybl)
+        copy(lg.y[1, it], yl); copy(lg.ybar[1, it], ybl); lg.E[1, it] = E
+        lg.S[1, it] = Sv; lg.Nin[1, it] = Ni; lg.Nout[1, it] = No
+        ke = 0.0
+        for i in range(n):
+            ke += 0.5 * M2[i] * v[1, i] * v[1, i]
+        lg.ke[1, it] = ke
+    return kv, n_ve
+
+
+def ve_updates(md, ch, P, S, D, lg, log, A, it, t, kv, n_ve):
+    """``_ve_updates`` for a haptic run's model (``sim.model.ModelH``); nothing (and nothing
+    compiled) for a teleoperation run's."""
+    raise NotImplementedError("compiled code only")
+
+
+@overload(ve_updates, inline="always")
+def _ve_updates_of(md, ch, P, S, D, lg, log, A, it, t, kv, n_ve):
+    if isinstance(md, types.NamedTuple) and md.instance_class is ModelH:
+        def impl(md, ch, P, S, D, lg, log, A, it, t, kv, n_ve):
+            return _ve_updates(md, ch, P, S, D, lg, log, A, it, t, kv, n_ve)
+    else:
+        def impl(md, ch, P, S, D, lg, log, A, it, t, kv, n_ve):
+            return kv, n_ve
+    return impl
+
+
+def track_row(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
+    """Fold servo row ``it``: ``_track_haptic`` for a haptic run's accumulators (``AccH``), else
+    ``_track`` (only the one the run uses compiles)."""
+    raise NotImplementedError("compiled code only")
+
+
+@overload(track_row, inline="always")
+def _track_row(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
+    f = _track_haptic if (isinstance(A, types.NamedTuple) and A.instance_class is AccH) else _track
+
+    def impl(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
+        f(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc)
+    return impl
+
+
 def run_loop(md, ch, P, log):
     """Simulate the two sides for ``md.n_ticks`` servo ticks of ``md.Ts`` [s] with a method.
 
@@ -388,15 +478,16 @@ def run_loop(md, ch, P, log):
     n_ve : int
         Haptic mode: VE steps logged (``logs.vef``, ``logs.vex`` rows).
     """
+    log = bool(log)
     lg = make_logs(md, log)
-    S = method.make_state(md, P, ch.n_sent, log)
+    S = method.MODULES[type(P)].make_state(md, P, ch.n_sent, log)
     D = make_data(md, ch)
     A = make_acc(md, np.zeros((2, 1), np.bool_), False, False, 0.0)
+    _tell(md, ch, P, S, D, lg, log, A)
     n_ve = _ticks(md, ch, P, S, D, lg, log, A)
     return lg, S, D.stats, D.sat, n_ve
 
 
-@njit(cache=True)
 def run_metrics(md, ch, P, A):
     """Simulate like ``run_loop`` without logs, folding every servo row into the accumulators of
     ``sim.online`` (teleoperation mode).
@@ -418,17 +509,18 @@ def run_metrics(md, ch, P, A):
     A : sim.online.Acc
     """
     lg = make_logs(md, False)
-    S = method.make_state(md, P, ch.n_sent, False)
+    S = method.MODULES[type(P)].make_state(md, P, ch.n_sent, False)
     D = make_data(md, ch)
+    _tell(md, ch, P, S, D, lg, False, A)
     _ticks(md, ch, P, S, D, lg, False, A)
-    if ve_tracked(A) and A.h[H_PEND] > 0.0:      # haptic mode: the last row
+    if isinstance(A, AccH) and A.h[H_PEND] > 0.0:      # haptic mode: the last row
         _complete_row(A)
     return S, D.stats, D.sat, A
 
 
 # Without the reference-counting runtime: every array here is owned by run_loop, and the hooks
-# are inlined; with it, numba counts a reference to each array of each record at each inlined
-# hook, and the loop spends most of its time doing so (see coupling._util).
+# are compiled without it too; with it, numba counts a reference to each array of each record at
+# each hook, and the loop spends most of its time doing so (see coupling._util).
 @njit(cache=True, error_model="numpy", _nrt=False)
 def _ticks(md, ch, P, S, D, lg, log, A):
     """The tick loop of ``run_loop`` on allocated state (``A``: the accumulators of ``run_metrics``,
@@ -463,44 +555,7 @@ def _ticks(md, ch, P, S, D, lg, log, A):
         t = it * Ts
         for s in range(2):
             if haptic and s == 1:
-                # -- VE updates due by this tick (one, or several if T_k < the servo period)
-                while kv < nK and md.ve_t[kv] <= t + 1e-12:
-                    if ve_tracked(A) and track and A.h[H_PEND] > 0.0 and md.ve_t[kv] > A.h[H_TROW] + A.h[H_EPS]:
-                        _complete_row(A)          # the previous row's updates are all in
-                    tk = md.ve_t[kv]
-                    copy(x[1], xn); copy(v[1], vn)
-                    lim = np.int64(np.floor(tk / Ts + 1e-9))
-                    got = _receive(md, ch, P, S, 1, lim, it, ptr, newest, seen, stats)
-                    method.ve_event(md, P, S, tk, got, newest[1], x[1], log)
-                    if kv < n_sent[1]:
-                        method.send(md, P, S, 1, kv, x[1])
-                    Tk = md.ve_T[kv]
-                    method.ve_ybar(md, P, S, yb1)
-                    ve_step(M2, B[1], K[1], yb1, x[1], v[1], Tk, zero, w_axis[1], vw, w_side[1],
-                            w_x[1], w_K[1], w_B[1], xn, vn, fk)                     # eq. (7)
-                    method.ve_dissipate(md, P, S, step_dissipation(B[1], v[1], vn, Tk))
-                    for i in range(n):
-                        tau[1, i] = -B[1, i] * 0.5 * (v[1, i] + vn[i]) - K[1, i] * (0.5 * (x[1, i] + xn[i]) - yb1[i])
-                    if ve_tracked(A) and track:
-                        _track_ve(md, P, S, A, kv, x[1], v[1], yb1, xn, vn, fk, Tk, yl, ybl)
-                    if log:
-                        E, _, _, _ = method.log_values(md, P, S, 1, x[1], yl, ybl)
-                        lg.vef[kv, VE_T] = tk; lg.vef[kv, VE_DT] = Tk; lg.vef[kv, VE_E] = E
-                        copy(lg.vex[kv, VEX_X], x[1]); copy(lg.vex[kv, VEX_V], v[1]); copy(lg.vex[kv, VEX_XN], xn)
-                        copy(lg.vex[kv, VEX_VN], vn); copy(lg.vex[kv, VEX_F], fk); copy(lg.vex[kv, VEX_YB], yb1)
-                        n_ve = kv + 1
-                    kv += 1
-                if ve_tracked(A) and track and A.h[H_PEND] > 0.0:
-                    _complete_row(A)              # every update within its quarter period has run
-                if log:
-                    copy(lg.x[1, it], x[1]); copy(lg.v[1, it], v[1]); copy(lg.f[1, it], fk); copy(lg.tau[1, it], tau[1])
-                    E, Sv, Ni, No = method.log_values(md, P, S, 1, x[1], yl, ybl)
-                    copy(lg.y[1, it], yl); copy(lg.ybar[1, it], ybl); lg.E[1, it] = E
-                    lg.S[1, it] = Sv; lg.Nin[1, it] = Ni; lg.Nout[1, it] = No
-                    ke = 0.0
-                    for i in range(n):
-                        ke += 0.5 * M2[i] * v[1, i] * v[1, i]
-                    lg.ke[1, it] = ke
+                kv, n_ve = ve_updates(md, ch, P, S, D, lg, log, A, it, t, kv, n_ve)
                 continue
             # 1. sense: the controller reads its robot (an encoder, or the exact state)
             read_encoder(x[s], v[s], enc[s], valpha[s], Ts, it == 0, r[s], vr[s])
@@ -561,10 +616,7 @@ def _ticks(md, ch, P, S, D, lg, log, A):
                 copy(lg.xr[s, it], r[s]); copy(lg.vr[s, it], vr[s])
                 lg.ke[s, it] = kinetic_energy(model[s], mpar[s], x[s], v[s], Msc)
         if track:
-            if ve_tracked(A):
-                _track_haptic(md, P, S, A, it, t, x, v, r, yl, ybl, Msc, Wc)
-            else:
-                _track(md, P, S, A, it, t, x, v, r, yl, ybl, Msc, Wc)
+            track_row(md, P, S, A, it, t, x, v, r, yl, ybl, Msc, Wc)
         # -- plants over the tick, the applied control held (zero-order hold)
         if pair:                  # two 1-DOF point masses: their substeps interleaved, the same arithmetic
             xs2[0, 0] = x[0, 0]
@@ -588,3 +640,38 @@ def _ticks(md, ch, P, S, D, lg, log, A):
             Wc[s] += w
             method.after_tick(md, P, S, s, diss, xs0, x[s], tau[s], tau_app[s], fcb[s])
     return n_ve
+
+
+def cache_misses():
+    """How many specialisations of the compiled loop this process compiled instead of loading them
+    from numba's cache."""
+    return sum(_ticks.stats.cache_misses.values())
+
+
+#: the record types (model, method, accumulators) whose specialisation was looked up in this process
+_looked_up = set()
+
+
+def _tell(*args):
+    """Say so (once, ``sim.jitcache``) if the loop must compile for these arguments of ``_ticks``;
+    looked up once per specialisation and process (the records' types select it)."""
+    key = (type(args[0]), type(args[2]), type(args[7]))
+    if key in _looked_up:
+        return
+    _looked_up.add(key)
+    if not jitcache.told() and jitcache.must_compile(_ticks, args):
+        jitcache.announce(jitcache.estimate(1))
+
+
+def loop_args(md, ch, P, A=None):
+    """The arguments of ``_ticks`` for a run without logs (``A`` None: untracked): what
+    ``must_compile`` needs to tell whether a run of these records compiles."""
+    S = method.MODULES[type(P)].make_state(md, P, ch.n_sent, False)
+    if A is None:
+        A = make_acc(md, np.zeros((2, 1), np.bool_), False, False, 0.0)
+    return md, ch, P, S, make_data(md, ch), make_logs(md, False), False, A
+
+
+def must_compile(md, ch, P, A=None):
+    """True if a run of these records (``run_loop``; ``A``: ``run_metrics``'s) must compile the loop."""
+    return jitcache.must_compile(_ticks, loop_args(md, ch, P, A))

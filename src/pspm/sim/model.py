@@ -31,6 +31,9 @@ Model = namedtuple("Model", [
     "n_ticks", "nsub", "Ts", "period_ticks", "model", "mp", "fric", "flim", "K", "B", "x0", "enc", "valpha",
     "op_side", "Kh", "Bh", "ph_t1", "ph_kind", "ph_target", "ph_amp", "ph_freq", "ph_force",
     "w_on", "w_axis", "w_side", "w_x", "w_K", "w_B", "haptic", "ve_t", "ve_T"])
+#: ``Model`` of a haptic run: the same fields; its own type compiles the loop with the VE's updates
+#: (``engine.ve_updates``), which the teleoperation loop (``Model``) leaves out entirely
+ModelH = namedtuple("ModelH", Model._fields)
 
 #: The channel's realisation: packets sent per side ``n_sent`` (2,), and the copies that arrive
 #: during the run, per sending side in arrival order: receiver tick ``arr_tick`` (2, m) and
@@ -120,7 +123,7 @@ def build(cfg):
     op = cfg["operator"]
     haptic = cfg["mode"] == "haptic"
     ve_t, ve_T = ve_intervals(cfg) if haptic else (np.zeros(0), np.zeros(0))
-    md = Model(
+    md = (ModelH if haptic else Model)(
         n_ticks=n_ticks, nsub=cfg["physics_substeps"], Ts=Ts, period_ticks=period_ticks,
         model=np.array([m for m, _ in models], np.int64), mp=np.stack([p for _, p in models]),
         fric=np.stack([axes(s["friction"], n) for s in sides]),

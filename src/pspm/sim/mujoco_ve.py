@@ -56,6 +56,7 @@ from pspm.dynamics.sensor import velocity_alpha
 from pspm.extras import MissingExtra
 from pspm.scenarios.config import ConfigError
 from pspm.sim import device as dev
+from pspm.sim import jitcache
 
 AXIS = {"x": 0, "y": 1, "z": 2}
 
@@ -313,6 +314,8 @@ def simulate(cfg):
     d = scene.data
     mujoco.mj_step1(scene.model, d)
     done = 0
+    if not jitcache.told() and jitcache.must_compile(dev.device_ticks, (done, 1, P, D, len(sch[1].tick), True)):
+        jitcache.announce(jitcache.SECONDS["device"])
     for k in range(nK):
         tk = ve_t[k]
         it_k = min(math.ceil((tk - 1e-12) / Ts), n_ticks - 1)

@@ -55,7 +55,6 @@ Acc = namedtuple("Acc", ["f", "lost", "hi_t", "hi_v", "lo_t", "lo_v", "top", "tm
                          "flags", "h"])
 
 
-@njit(cache=True)
 def make_acc(md, lost, spring, track, eps):
     """Accumulators for a run of ``md.n_ticks`` rows (``track`` False: a 1-row dummy, unused).
 
@@ -80,8 +79,8 @@ def make_acc(md, lost, spring, track, eps):
     f[F_VMAX] = -np.inf
     f[F_EMIN:F_EMIN + 2] = np.inf
     flags = np.zeros(3, np.bool_)
-    flags[G_ON] = track
-    flags[G_SPRING] = spring
+    flags[G_ON] = bool(track)
+    flags[G_SPRING] = bool(spring)
     flags[G_FINITE] = True
     h = np.zeros(N_H)
     h[H_WMIN] = np.inf
@@ -89,7 +88,7 @@ def make_acc(md, lost, spring, track, eps):
     return Acc(h=h, f=f, lost=lost, hi_t=np.zeros((2, n, N), np.int64), hi_v=np.zeros((2, n, N)),
                lo_t=np.zeros((2, n, N), np.int64), lo_v=np.zeros((2, n, N)), top=np.zeros((2, 2, n), np.int64),
                tmin=np.full((2, n), np.inf), tmax=np.full((2, n), -np.inf), xf=np.zeros((2, n)),
-               t_tail=(md.n_ticks - 1) * md.Ts - 2.0, flags=flags)
+               t_tail=float((md.n_ticks - 1) * md.Ts - 2.0), flags=flags)
 
 
 #: ``Acc`` of a haptic run: the same fields; its own type compiles the loop with the VE updates'
@@ -103,7 +102,7 @@ def accumulators(md, lost, spring, eps):
     return AccH(*A) if md.haptic else A
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False)
 def push_row(A, s, it, t, x, last):
     """Fold side s's true position x (n,) [m] at row ``it`` (time t [s]) into the stacks, the
     tail's extremes and, at the ``last`` row, the final position."""

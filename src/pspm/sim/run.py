@@ -38,6 +38,23 @@ def prepare(cfg, method=None):
     return (md, ch, method_module(name).params(cfg, md)), sch
 
 
+def compiles_due(items):
+    """How many specialisations of the compiled loop the runs of ``items`` ((cfg, method) pairs,
+    method None: ``method_of``) must compile on this machine (``engine.must_compile``: numba's
+    cache index read, nothing compiled); pspm and pd share one.  A MuJoCo VE's device chunks are
+    its driver's to tell."""
+    seen, n = set(), 0
+    for cfg, method in items:
+        if cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco":
+            continue
+        (md, ch, P), _ = prepare(cfg, method)
+        key = (type(md), type(P))
+        if key not in seen:
+            seen.add(key)
+            n += bool(engine.must_compile(md, ch, P))
+    return n
+
+
 def simulate(cfg, method=None):
     """Simulate a resolved config with a coupling method (default: pspm, or pd when
     pspm.enabled is false) and return its ``Result``."""

@@ -106,7 +106,7 @@ def warm(cfgs, metrics=("stable",)):
             run_point(cfg, method, metrics)
     from pspm.sim import engine
 
-    misses = sum(sum(f.stats.cache_misses.values()) for f in (engine.run_loop, engine.run_metrics))
+    misses = engine.cache_misses()
     return {"seconds": time.perf_counter() - t0, "compiled": bool(misses),
             "pid": os.getpid(), "fingerprint": sources_fingerprint()}
 
