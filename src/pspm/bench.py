@@ -149,6 +149,82 @@ def cold_start(name):
     return inner, time.perf_counter() - t0
 
 
+#: ``pspm bench --cold``'s targets: name -> (the ``pspm`` command, the target whose cache it
+#: starts from (None: an empty one), what it needs).  ``startup`` compiles nothing (the CLI's own
+#: start-up, for scale); ``compare-after`` is the first ``pspm compare contact`` after a first
+#: ``pspm run contact`` (its cache), the others each start from an empty cache.
+COLD_TARGETS = {
+    "startup": (["list"], None, None),
+    "contact": (["run", "contact", "--no-plot"], None, None),
+    "compare-after": (["compare", "contact", "--no-plot", "--repeat", "1"], "contact", None),
+    "haptic-push": (["run", "haptic-push", "--no-plot"], None, None),
+    **{f"method-{m}": (["compare", "contact", "--methods", m, "--no-plot", "--repeat", "1"], None, None)
+       for m in ("pspm", "pd", "tdpa", "wave", "tank")},
+    "mj-wall": (["run", "mj-wall", "--no-plot"], None, "mujoco"),
+}
+
+
+def _children_cpu():
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def cold_run(argv, cache_dir, out):
+    """Wall and CPU seconds (user + system) of ``pspm ARGV --out OUT`` in a fresh interpreter with
+    ``NUMBA_CACHE_DIR=cache_dir``, and the compile notice it printed to stderr (None: none)."""
+    from pspm.sim.jitcache import WORDS
+
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache_dir))
+    cmd = [sys.executable, "-m", "pspm", *argv] + ([] if argv == ["list"] else ["--out", str(out)])
+    c0, t0 = _children_cpu(), time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    wall, cpu = time.perf_counter() - t0, _children_cpu() - c0
+    if p.returncode != 0:
+        raise RuntimeError(f"{' '.join(argv)} failed ({p.returncode}): {p.stderr.strip()[-400:]}")
+    said = [ln for ln in p.stderr.splitlines() if ln.startswith(WORDS)]
+    return {"wall_seconds": wall, "cpu_seconds": cpu, "notice": said[0] if said else None,
+            "command": "pspm " + " ".join(argv)}
+
+
+def cold_bench(only=None, progress=None):
+    """``pspm bench --cold``: the first run of each target of ``COLD_TARGETS`` (``only``: those
+    names) in a fresh process, each with an empty numba cache directory (``compare-after``: the
+    ``contact`` run's), its wall and CPU seconds; with the date, the load average before and
+    after and the CPUs.  ``progress(name)``: called before each target."""
+    import datetime
+    import importlib.util
+
+    names = list(COLD_TARGETS) if not only else list(only)
+    bad = [n for n in names if n not in COLD_TARGETS]
+    if bad:
+        raise ValueError(f"--only: unknown target(s) {', '.join(bad)}; known: {', '.join(COLD_TARGETS)}")
+    res = {"date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+           "cpus": os.cpu_count(), "load_before": list(os.getloadavg()), "targets": {}}
+    with tempfile.TemporaryDirectory(prefix="pspm-cold-") as tmp:
+        caches = {}
+        for name in names:
+            argv, base, needs = COLD_TARGETS[name]
+            if needs and importlib.util.find_spec(needs) is None:
+                res["targets"][name] = {"skipped": f"needs the {needs!r} extra", "command": "pspm " + " ".join(argv)}
+                continue
+            if progress:
+                progress(name)
+            cache = os.path.join(tmp, f"cache-{name}")
+            if base is not None:
+                if base not in caches:                 # its starting cache, not timed
+                    caches[base] = os.path.join(tmp, f"cache-{base}")
+                    cold_run(COLD_TARGETS[base][0], caches[base], os.path.join(tmp, f"out-{base}"))
+                cache = caches[base]
+            r = cold_run(argv, cache, os.path.join(tmp, f"out-{name}"))
+            r["cache"] = "empty" if base is None else f"{base}'s"
+            res["targets"][name] = r
+            caches.setdefault(name, cache)
+    res["load_after"] = list(os.getloadavg())
+    return res
+
+
 def bench_compare(scenario="contact", repeat=5, duration=140.0):
     """{"scenario", "simulated_seconds", "methods": {m: core seconds}, "core_seconds": their sum}:
     the compiled loop of each method of ``pspm compare`` without logs, best of ``repeat``, on

@@ -99,6 +99,28 @@ def _cmd_bench(a):
             print(f"  {mode:<9} p50 {1e6 * q['p50']:.1f} us, p99 {1e6 * q['p99']:.1f} us, max {1e3 * q['max']:.2f} ms, "
                   f"deadline misses {q['misses']:.0f} per run, servo period p99 {1e3 * q['period_p99']:.3f} ms")
         return 0
+    if a.cold:
+        from pspm.bench import COLD_TARGETS, cold_bench
+
+        only = [t for t in (a.only or "").split(",") if t] or None
+        bad = [t for t in only or () if t not in COLD_TARGETS]
+        if bad:
+            raise ConfigError(f"--only: unknown target(s) {', '.join(bad)}; known: {', '.join(COLD_TARGETS)}")
+        res = cold_bench(only, progress=None if a.json else
+                         (lambda n: print(f"  {n}: {COLD_TARGETS[n][0][0]} ...", file=sys.stderr, flush=True)))
+        if a.json:
+            print(json.dumps(res))
+            return 0
+        lb, la = res["load_before"], res["load_after"]
+        print(f"first runs, each in a fresh process and numba cache ({res['date']}, {res['cpus']} CPUs, load average "
+              f"{lb[0]:.2f} before, {la[0]:.2f} after)")
+        print(f"  {'target':<15} {'wall [s]':>9} {'CPU [s]':>8}  command (cache at the start)")
+        for name, r in res["targets"].items():
+            if "skipped" in r:
+                print(f"  {name:<15} skipped: {r['skipped']}")
+                continue
+            print(f"  {name:<15} {r['wall_seconds']:9.1f} {r['cpu_seconds']:8.1f}  {r['command']} ({r['cache']})")
+        return 0
     if a.sweep:
         if a.runs < 1 or a.duration <= 0 or (a.workers is not None and a.workers < 1):
             raise ConfigError("--runs, --duration, --workers: must be positive")
@@ -437,6 +459,12 @@ def _parser():
                    "(the dashboard), alternating")
     b.add_argument("--sweep", action="store_true",
                    help="instead: a sweep of --runs runs of `contact` with random network draws, on Dask")
+    b.add_argument("--cold", action="store_true",
+                   help="instead: the compile time of first runs (contact, pspm compare's methods, haptic-push, "
+                   "a MuJoCo scene), each in a fresh process with an empty numba cache, wall and CPU seconds")
+    b.add_argument("--only", default=None, metavar="T1,T2",
+                   help="with --cold: only these targets (startup, contact, compare-after, haptic-push, "
+                   "method-M, mj-wall)")
     b.add_argument("--runs", type=int, default=10000, help="runs of the --sweep bench")
     b.add_argument("--duration", type=_duration_arg(), default=20.0,
                    help="simulated seconds per run of the --sweep bench")
