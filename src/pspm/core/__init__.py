@@ -5,8 +5,10 @@
 Everything here is a function of parameters, state and inputs (numpy arrays and floats) that
 returns or fills in the new state: no clock, no I/O, no globals.  The functions are compiled
 with numba (``cache=True``) so that the simulator's compiled loop and the real-time runtime
-call the very same code.  May import: numpy, numba.
+call the very same code; ``inlining``: LLVM inlines them into their compiled callers.
+May import: numpy, numba.
 """
+from pspm.core import inlining  # noqa: F401  (first: before anything compiles)
 from pspm.core.pspm import (
     DMIN_RANGE,
     DMIN_SAMPLES,

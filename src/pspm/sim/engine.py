@@ -555,7 +555,9 @@ def _ticks(md, ch, P, S, D, lg, log, A):
         t = it * Ts
         for s in range(2):
             if haptic and s == 1:
-                kv, n_ve = ve_updates(md, ch, P, S, D, lg, log, A, it, t, kv, n_ve)
+                # (checked here: the call, with every record, would cost more than the tick without an update)
+                if log or track or (kv < nK and md.ve_t[kv] <= t + 1e-12):
+                    kv, n_ve = ve_updates(md, ch, P, S, D, lg, log, A, it, t, kv, n_ve)
                 continue
             # 1. sense: the controller reads its robot (an encoder, or the exact state)
             read_encoder(x[s], v[s], enc[s], valpha[s], Ts, it == 0, r[s], vr[s])
