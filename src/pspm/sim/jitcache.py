@@ -17,11 +17,11 @@ library only.
 """
 import sys
 
-#: CPU seconds of a first compile (``pspm bench --cold``, 2026-12-19, this project's 2-core build
-#: machine): the first loop specialisation of a process (``contact`` with pspm), each further
-#: method's (the dynamics and the core are compiled by then), the haptic device's chunks of a
-#: MuJoCo scene
-SECONDS = {"loop": 45, "method": 30, "device": 25}
+#: CPU seconds of a first compile (``pspm bench --cold``, 2026-12-20, this project's 2-core build
+#: machine, load 3-4.6): a process's first loop specialisation (``contact`` with pspm: 56 s;
+#: ``haptic-push`` 64 s; tdpa alone 34 s), each further method's (``compare-after``: 63 s for
+#: three), the haptic device's chunks of a MuJoCo scene (``mj-wall``: 32 s)
+SECONDS = {"loop": 55, "method": 21, "device": 30}
 
 #: the words of the notice (``announce``), without the estimate
 WORDS = "compiling the simulation core for this machine, once"
