@@ -3,12 +3,15 @@
 The hooks take whole records (``Model``, ``State``).  A numba function holds a reference to
 every array of every record it is given, an atomic increment and decrement each, per call or
 per inlined use, which LLVM removes only in simple control flow: with a few hooks per tick and
-records of tens of arrays, counting references took 70 % of the loop's time.  So the hooks are
-inlined (``hook``) into the simulator's tick loop, which is compiled without the
-reference-counting runtime (``engine._ticks``: it only uses arrays allocated before it starts).
-A hook therefore never allocates nor returns an array, copies with ``copy`` (a slice assignment
-allocates a temporary) and compiles with ``error_model="numpy"`` (``/`` cannot raise).  What
-allocates (``make_state``) or runs rarely (an event) is a plain compiled function (``rare``).
+records of tens of arrays, counting references took 70 % of the loop's time.  So the hooks
+(``hook``), like the simulator's tick loop that calls them (``engine._ticks``: it only uses arrays
+allocated before it starts), are compiled without the reference-counting runtime.  They are
+plain calls, not inlined into the loop by numba (that cost minutes of compile), and LLVM inlines
+them there (``pspm.core.inlining``).  A hook therefore never allocates nor returns an array,
+copies with ``copy`` (a slice assignment allocates a temporary) and compiles with
+``error_model="numpy"`` (``/`` cannot raise); its small parts (``part``) are inlined into it.
+What runs rarely (an event) is a plain compiled function (``rare``); a method's ``make_state``
+allocates in Python (numpy), which compiles nothing.
 """
 import warnings
 
