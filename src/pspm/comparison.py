@@ -174,4 +174,3 @@ def legend_markdown():
     from pspm.analysis.compare import COLUMNS
 
     return "\n".join(f"- `{c}`" + (f" [{u}]" if u else "") + f": {doc}" for c, u, doc in COLUMNS[1:])
-src/pspm/compare.py
