@@ -154,7 +154,7 @@ def test_allow_active_runs_and_says_not_passive(tmp_path, capsys):
     cap = capsys.readouterr()
     assert "warning: master.B: the held damper overshoots" in cap.err
     line = next(ln for ln in cap.out.splitlines() if "PASSIVE" in ln)
-    assert "NOT PASSIVE" in line and "master.B" in line and "unpaid debt" in line
+    assert "NOT PASSIVE" in line and "master.B" in line and "unpaid at the end" in line
     m = json.loads((out / "summary.json").read_text())["metrics"]
     assert m["passive"] is False and m["passivity_margin_windowed"] < -0.1
     assert any("overshoots" in r for r in m["not_passive_reasons"])
@@ -219,10 +219,15 @@ def test_every_accepted_run_is_passive_over_every_window_and_every_refusal_has_i
     m = compute_metrics(res)
     event("saturated" if sum(res.saturated_ticks) else "unsaturated")
     event("encoder" if reading_allowance(res) > 0 else "exact readings")
-    unpaid = float(res.accounting[:, 3].sum())
+    owed = float(res.accounting[:, 2].sum())          # the largest debts (outstanding for a while)
     slack = tolerance(res) + 2 * reading_allowance(res)
-    if unpaid > m["passivity_tolerance"]:        # what pspm could not pay, it says
-        assert m["passive"] or any("unpaid debt" in r for r in m["not_passive_reasons"])
+    if owed > m["passivity_tolerance"]:
+        # a stiff contact moving the device within a tick (the free-body conditions do not see the
+        # wall) can make the held control give energy faster than an empty reservoir pays it: what
+        # pspm could not pay at once, it says, and the excess is at most what it owed
+        event("a debt outstanding")
+        assert m["passive"] or any("could not pay at once" in r for r in m["not_passive_reasons"])
+        assert -m["passivity_margin_windowed"] <= owed + slack
         return
     assert m["passivity_margin_windowed"] >= -slack, (m["passivity_margin_windowed"], m["passivity_window"])
     assert closed_loop_excess(res) <= slack        # and by this suite's own numpy check
@@ -240,3 +245,57 @@ def test_mujoco_scenes_are_passive_over_every_window_or_say_why(scene):
             assert m["passive"], (m["passivity_margin_windowed"], m["passivity_window"])
         elif not m["passive"]:
             assert m["ve_generated_energy"] > 0 and any("MuJoCo world made" in r for r in m["not_passive_reasons"])
+
+
+#: found by the property test: a device at 250 Hz with B just above K T/2 (0.5 against 0.488 N s/m)
+#: pressing a 100 N/m wall, an empty reservoir
+OUTRUN = [
+    "dof=1",
+    "duration=1.0",
+    "servo_rate=250.0",
+    "physics_substeps=1",
+    "seed=0",
+    "network.period=0.004",
+    "network.delay={kind = 'uniform', min = 0.25, max = 0.25}",
+    "network.loss=0.0",
+    "network.duplicate=0.0",
+    "pspm.iir=false",
+    "pspm.iir_cutoff=1.0",
+    "pspm.dmin='range'",
+    "pspm.echo=false",
+    "master.mass=0.5",
+    "master.x0=0.03125",
+    "master.K=244.0",
+    "master.B=0.5",
+    "master.friction=0.0",
+    "master.force_limit=1000.0",
+    "master.Ebar=1.0",
+    "master.E0=0.0",
+    "master.wall={enabled = true, axis = 0, side = 1, position = 0.0, stiffness = 100.0, damping = 0.0}",
+    "slave.mass=0.03125",
+    "slave.x0=0.0",
+    "slave.K=20.0",
+    "slave.B=1.0",
+    "slave.friction=0.0",
+    "slave.force_limit=1000.0",
+    "slave.Ebar=1.0",
+    "slave.E0=0.0",
+    "slave.wall={enabled = true, axis = 0, side = 1, position = 0.0, stiffness = 100.0, damping = 0.0}",
+    "operator.K=[0.0]",
+    "operator.B=[0.0]",
+    "operator.phases=[{until = 0.5, kind = 'hold'}, {until = 10.5, kind = 'release'}]",
+    "ve.T_min=0.03125",
+    "ve.T_max=0.0625",
+]
+
+
+def test_a_debt_outstanding_is_said_and_bounds_the_excess():
+    """A stiff contact moves the device within a tick: the held control gives a few uJ a tick, faster
+    than the empty reservoir pays it.  pspm says NOT PASSIVE with the debt, and the largest excess
+    over a window is at most what it owed."""
+    res = simulate(resolve("haptic-push", OUTRUN))
+    m = compute_metrics(res)
+    assert m["debt_max1"] > 1e-7 and m["debt_final1"] == 0.0
+    assert not m["passive"]
+    assert any("could not pay at once" in r and "paid later" in r for r in m["not_passive_reasons"])
+    assert 0.0 < -m["passivity_margin_windowed"] <= m["debt_max1"] * (1 + 1e-9) + m["passivity_tolerance"]

@@ -232,9 +232,11 @@ def not_passive_reasons(m, cfg):
         out.append(f"the MuJoCo world made {gen:.4g} J (its energy audit; ve.audit = 'charge' books it as the "
                    f"VE's debt, paid like any other)")
     for s in (1, 2):
-        if (m.get(f"debt_final{s}") or 0.0) > m["passivity_tolerance"]:
-            out.append(f"side {s} ends with an unpaid debt of {m[f'debt_final{s}']:.4g} J (its held control gave "
-                       f"energy its reservoir and spring could not pay)")
+        if (m.get(f"debt_max{s}") or 0.0) > m["passivity_tolerance"]:
+            left = m.get(f"debt_final{s}") or 0.0
+            out.append(f"side {s}'s held control gave energy its reservoir and spring could not pay at once: a debt "
+                       f"of up to {m[f'debt_max{s}']:.4g} J" + (f", {left:.4g} J unpaid at the end" if left > 0 else
+                                                                   ", paid later"))
         if m.get(f"saturated_ticks{s}"):
             out.append(f"side {s}'s actuator saturated on {m[f'saturated_ticks{s}']} ticks")
     if not out:
