@@ -17,6 +17,7 @@ exact and the rows can be compared bit for bit.
 """
 import numpy as np
 import pytest
+from numba import njit
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from test_side_loop import KEY, T0, FakeNet
@@ -32,6 +33,44 @@ from pspm.runtime.session import Transport
 from pspm.runtime.side import Side
 from pspm.scenarios import resolve
 from pspm.sim.model import build
+
+# The coupling's hooks are compiled for compiled callers only (``core.inlining.INTERNAL``: no Python
+# wrapper, their code inlined into the loop's), so the test calls them as the loop does, from here.
+
+
+@njit
+def _init(md, P, S, s, r):
+    m_pspm.init(md, P, S, s, r)
+
+
+@njit
+def _on_packet(md, P, S, s, q, accepted):
+    m_pspm.on_packet(md, P, S, s, q, accepted)
+
+
+@njit
+def _on_tick(md, P, S, s, it, t, got, q, r, vr, r_prev, tau_app, tau, log):
+    m_pspm.on_tick(md, P, S, s, it, t, got, q, r, vr, r_prev, tau_app, tau, log)
+
+
+@njit
+def _send(md, P, S, s, q, xpos):
+    m_pspm.send(md, P, S, s, q, xpos)
+
+
+@njit
+def _after_tick(md, P, S, s, diss, x0, x1, tau, u, fcb):
+    m_pspm.after_tick(md, P, S, s, diss, x0, x1, tau, u, fcb)
+
+
+@njit
+def _ve_event(md, P, S, tk, got, q, x, log):
+    m_pspm.ve_event(md, P, S, tk, got, q, x, log)
+
+
+@njit
+def _ve_dissipate(md, P, S, d):
+    m_pspm.ve_dissipate(md, P, S, d)
 
 TS = 2.0 ** -10                    # servo period [s] (1024 Hz)
 PERIOD = 5 * TS                    # network period [s]
@@ -167,24 +206,24 @@ def sim_side(cfg, t, xs, vs, ds, ys, dEs, arrivals, n_ticks, truth=None):
     for it in range(n_ticks):
         r, vr = xs[it].copy(), vs[it].copy()
         if it == 0:
-            m_pspm.init(md, P, S, 1, r)
+            _init(md, P, S, 1, r)
         got = False
         for q in at.get(it, []):
             c = classify(q, newest, seen[q])
             if c == DUPLICATE:
                 continue
             seen[q] = True
-            m_pspm.on_packet(md, P, S, 1, q, c == ACCEPT)
+            _on_packet(md, P, S, 1, q, c == ACCEPT)
             if c == ACCEPT:
                 newest, got = q, True
-        m_pspm.on_tick(md, P, S, 1, it, float(t[it]), got, newest, r, vr, r_prev, tau_app, tau, True)
+        _on_tick(md, P, S, 1, it, float(t[it]), got, newest, r, vr, r_prev, tau_app, tau, True)
         r_prev = r
         if it % p.period_ticks == 0:
-            m_pspm.send(md, P, S, 1, it // p.period_ticks, r)
+            _send(md, P, S, 1, it // p.period_ticks, r)
         u = np.clip(tau, -flim, flim)
         fcb = force_change_bound(u, tau_app, p.enc) if (it > 0 and p.has_enc) else 0.0
         tau_app = u
-        m_pspm.after_tick(md, P, S, 1, float(ds[it]), truth[it], truth[it + 1], tau, tau_app, fcb)
+        _after_tick(md, P, S, 1, float(ds[it]), truth[it], truth[it + 1], tau, tau_app, fcb)
     return m_pspm.results(P, S, True)[1], S
 
 
@@ -393,12 +432,12 @@ def sim_ve(cfg, t, xs, ds, ys, dEs, arrivals):
             c = classify(q, newest, seen[q])
             if c != DUPLICATE:
                 seen[q] = True
-                m_pspm.on_packet(md, P, S, 1, q, c == ACCEPT)
+                _on_packet(md, P, S, 1, q, c == ACCEPT)
                 if c == ACCEPT:
                     newest, got = q, True
-        m_pspm.ve_event(md, P, S, float(t[k]), got, newest, xs[k].copy(), True)
-        m_pspm.send(md, P, S, 1, k, xs[k].copy())
-        m_pspm.ve_dissipate(md, P, S, float(ds[k]))
+        _ve_event(md, P, S, float(t[k]), got, newest, xs[k].copy(), True)
+        _send(md, P, S, 1, k, xs[k].copy())
+        _ve_dissipate(md, P, S, float(ds[k]))
     return m_pspm.results(P, S, True)[1]
 
 

@@ -1,4 +1,4 @@
-"""pspm's compiled functions are inlined by LLVM into their compiled callers.
+"""pspm's compiled functions are inlined by LLVM into their compiled callers, and compiled once.
 
 The simulator's tick loop calls the coupling methods' hooks, the plant's and the hand's steps as
 plain compiled calls (numba inlining them into the loop's IR cost minutes of compile: the loop's
@@ -8,20 +8,35 @@ callees (a hook with the side controller inside) as calls: the warm loop ran 1.5
 So each pspm function linked into a caller is marked ``alwaysinline``: LLVM inlines it there, and
 the machine code is the loop with everything inlined, as before, for a fraction of the compile.
 
+**Lean libraries.**  numba gives every compiled function its own code library, optimises it as a
+whole module (with the callees linked into it) and emits its machine code, then links it into
+its caller, whose module is optimised and emitted again: on the tick loop's call chain (loop ->
+hook -> side controller -> PSPM projection) the same code went through LLVM three or four
+times, two thirds of LLVM's share of a cold compile.  A pspm function that is only ever called
+from compiled code (``INTERNAL``: compiled without a Python wrapper, ``no_cpython_wrapper``) gets
+a *lean* library: its functions are optimised one by one (numba's function passes, as always),
+its callees linked in, and nothing more -- no module passes, no machine code.  It is cached as
+LLVM bitcode for linking (``pspm-lean``), not as object code.  Only the functions called from
+Python (the loop ``engine._ticks``, the side's ``device_ticks``, the core functions the tests and
+the runtime call) are optimised as modules and emitted, with everything they call inlined.  A
+lean function called from Python would have no code: none is (their decorators say so).
+
 Applied once, at import, to numba's CPU code library (its ``_get_module_for_linking``, numba's
-hook for linking a compiled function into another); only functions of pspm's own modules (numba's
-mangled names ``_ZN4pspm...``) are marked, not their Python wrappers nor numba's runtime.  Without
-those numba internals, nothing is patched: the code stays correct, only slower.
+hook for linking a compiled function into another; ``finalize``; its cache serialisation) and
+to numba's lowering pass (which creates the library); only functions of pspm's own modules (numba's
+mangled names ``_ZN4pspm...``, module names ``pspm.``) are concerned, not their Python wrappers
+nor numba's runtime.  Without those numba internals nothing is patched: the code stays correct,
+only slower to compile or to run.
 """
 
 _PREFIX = "_ZN4pspm"
+_LEAN = "pspm-lean"
+
+#: the decorator options of a pspm function only ever called from compiled code
+INTERNAL = dict(no_cpython_wrapper=True, no_cfunc_wrapper=True)
 
 
-def _install():
-    try:
-        from numba.core import codegen
-    except ImportError:                   # pragma: no cover
-        return False
+def _install_alwaysinline(codegen):
     lib = getattr(codegen, "CPUCodeLibrary", None)
     orig = getattr(lib, "_get_module_for_linking", None)
     if orig is None or getattr(orig, "_pspm_inlines", False):
@@ -43,4 +58,99 @@ def _install():
     return True
 
 
-INSTALLED = _install()
+def _install_lean(codegen, typed_passes):
+    lib = getattr(codegen, "CPUCodeLibrary", None)
+    low = getattr(typed_passes, "BaseNativeLowering", None)
+    needed = ("finalize", "serialize_using_object_code", "_unserialize", "_linking_libraries")
+    if lib is None or low is None or not all(hasattr(lib, a) or a == "_linking_libraries" for a in needed):
+        return False                        # pragma: no cover
+    if getattr(lib.finalize, "_pspm_lean", False):
+        return True
+    orig_finalize, orig_serialize, orig_unserialize = lib.finalize, lib.serialize_using_object_code, lib._unserialize
+    orig_run = low.run_pass
+
+    def finalize(self):
+        if not getattr(self, "_pspm_lean", False):
+            return orig_finalize(self)
+        self._raise_if_finalized()
+        seen = set()
+        for library in self._linking_libraries:
+            if library not in seen:
+                self._reload_init.update(library._reload_init)
+                seen.add(library)
+                self._final_module.link_in(library._get_module_for_linking(), preserve=True)
+        self._finalize_dynamic_globals()
+        self._finalized = True
+
+    def serialize_using_object_code(self):
+        if not getattr(self, "_pspm_lean", False):
+            return orig_serialize(self)
+        self._ensure_finalized()
+        return (self.name, _LEAN, self._final_module.as_bitcode())
+
+    def _unserialize(cls, cg, state):
+        name, kind, data = state
+        if kind != _LEAN:
+            return orig_unserialize.__func__(cls, cg, state)
+        from llvmlite import binding as ll
+        self = cg.create_library(name)
+        self._pspm_lean = True
+        self._final_module = ll.parse_bitcode(data)
+        self._finalize_dynamic_globals()
+        self._finalized = True
+        return self
+
+    def run_pass(self, state):
+        if state.library is None and state.flags.no_cpython_wrapper and \
+                str(getattr(state.func_id, "modname", "")).startswith("pspm."):
+            library = state.targetctx.codegen().create_library(state.func_id.func_qualname)
+            library.enable_object_caching()
+            library._pspm_lean = True
+            state.library = library
+        return orig_run(self, state)
+
+    jit = getattr(codegen, "JITCPUCodegen", None)
+    orig_set_env = getattr(jit, "set_env", None)
+
+    def set_env(self, env_name, env):
+        # a lean library is not in the execution engine: its environment's global has no address
+        # (as for a callee's copy inside a caller loaded from the cache, numba's own case)
+        if self._engine.get_global_value_address(env_name) == 0:
+            return
+        orig_set_env(self, env_name, env)
+
+    orig_optimize = lib._optimize_final_module
+
+    def _optimize_final_module(self):
+        # numba runs a cheap module pipeline before the full one so that reference-counting
+        # operations meet in one function for its pruning pass; pspm's compiled code counts no
+        # references (``_nrt=False``, or nothing allocated): one pipeline, the full one
+        mod = self._final_module
+        names = [fn.name for fn in mod.functions]
+        if not any(n.startswith(_PREFIX) for n in names) or any(n.startswith("NRT_") for n in names):
+            return orig_optimize(self)
+        mpm, mpb = self._codegen._module_pass_manager()
+        with self._recorded_timings.record("Module passes (full optimization)", mpb):
+            mpm.run(mod, mpb)
+
+    if orig_set_env is None:
+        return False                        # pragma: no cover
+    lib._optimize_final_module = _optimize_final_module
+    finalize._pspm_lean = True
+    jit.set_env = set_env
+    lib.finalize = finalize
+    lib.serialize_using_object_code = serialize_using_object_code
+    lib._unserialize = classmethod(_unserialize)
+    low.run_pass = run_pass
+    return True
+
+
+def _install():
+    try:
+        from numba.core import codegen, typed_passes
+    except ImportError:                   # pragma: no cover
+        return False, False
+    return _install_alwaysinline(codegen), _install_lean(codegen, typed_passes)
+
+
+INSTALLED, LEAN = _install()

@@ -16,14 +16,17 @@ allocates in Python (numpy), which compiles nothing.
 import warnings
 
 from numba import njit
+
+from pspm.core.inlining import INTERNAL
 from numba.core.errors import NumbaIRAssumptionWarning
 
 # numba's pedantic SSA check flags a variable assigned in both branches of an inlined hook (e.g.
 # ``e = 0.0; if ...: e = ...``): a note for numba's developers, not a problem of the code
 warnings.filterwarnings("ignore", category=NumbaIRAssumptionWarning)
 
-#: the decorator of the per-tick hooks of a coupling method (no allocation, no array returned)
-hook = njit(cache=True, error_model="numpy", _nrt=False)
+#: the decorator of the per-tick hooks of a coupling method (no allocation, no array returned; only
+#: called from compiled code, whose machine code they are inlined into: ``core.inlining.INTERNAL``)
+hook = njit(cache=True, error_model="numpy", _nrt=False, **INTERNAL)
 #: a plain compiled function, for what allocates or runs rarely
 rare = njit(cache=True, error_model="numpy")
 #: a small part of the hooks, inlined into them (numba's inlining costs compile time in proportion

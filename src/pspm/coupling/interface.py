@@ -10,6 +10,7 @@ registry, ``pspm.coupling.METHODS``.
 """
 from numba.extending import overload
 
+from pspm.core.inlining import INTERNAL
 from pspm.coupling import METHODS, module
 
 #: a method's ``Params`` class -> its module (``pd`` is the PSPM module with ``enabled`` False)
@@ -78,7 +79,7 @@ def ve_dissipate(md, P, S, d):
     raise NotImplementedError("compiled code only")
 
 
-@overload(init, inline="always")
+@overload(init, inline="always", jit_options=INTERNAL)
 def _init(md, P, S, s, r):
     f = _mod(P).init
 
@@ -87,7 +88,7 @@ def _init(md, P, S, s, r):
     return impl
 
 
-@overload(on_packet, inline="always")
+@overload(on_packet, inline="always", jit_options=INTERNAL)
 def _on_packet(md, P, S, s, q, accepted):
     f = _mod(P).on_packet
 
@@ -96,7 +97,7 @@ def _on_packet(md, P, S, s, q, accepted):
     return impl
 
 
-@overload(on_tick, inline="always")
+@overload(on_tick, inline="always", jit_options=INTERNAL)
 def _on_tick(md, P, S, s, it, t, got, q, r, vr, r_prev, tau_app, tau, log):
     f = _mod(P).on_tick
 
@@ -105,7 +106,7 @@ def _on_tick(md, P, S, s, it, t, got, q, r, vr, r_prev, tau_app, tau, log):
     return impl
 
 
-@overload(send, inline="always")
+@overload(send, inline="always", jit_options=INTERNAL)
 def _send(md, P, S, s, q, xpos):
     f = _mod(P).send
 
@@ -114,7 +115,7 @@ def _send(md, P, S, s, q, xpos):
     return impl
 
 
-@overload(after_tick, inline="always")
+@overload(after_tick, inline="always", jit_options=INTERNAL)
 def _after_tick(md, P, S, s, diss, x0, x1, tau, u, fcb):
     f = _mod(P).after_tick
 
@@ -123,7 +124,7 @@ def _after_tick(md, P, S, s, diss, x0, x1, tau, u, fcb):
     return impl
 
 
-@overload(log_values, inline="always")
+@overload(log_values, inline="always", jit_options=INTERNAL)
 def _log_values(md, P, S, s, r, y, ybar):
     f = _mod(P).log_values
 
@@ -132,7 +133,7 @@ def _log_values(md, P, S, s, r, y, ybar):
     return impl
 
 
-@overload(pending, inline="always")
+@overload(pending, inline="always", jit_options=INTERNAL)
 def _pending(md, P, S, s):
     f = _mod(P).pending
 
@@ -141,7 +142,7 @@ def _pending(md, P, S, s):
     return impl
 
 
-@overload(packet_energy, inline="always")
+@overload(packet_energy, inline="always", jit_options=INTERNAL)
 def _packet_energy(md, P, S, s, q):
     f = getattr(_mod(P), "packet_energy", None)
     if f is None:
@@ -155,7 +156,7 @@ def _packet_energy(md, P, S, s, q):
 
 # haptic mode is PSPM's (Sec. IV): the other methods refuse it before the loop runs, and their
 # loops compile these as no-ops
-@overload(ve_event, inline="always")
+@overload(ve_event, inline="always", jit_options=INTERNAL)
 def _ve_event(md, P, S, tk, got, q, x, log):
     f = getattr(_mod(P), "ve_event", None)
     if f is None:
@@ -167,7 +168,7 @@ def _ve_event(md, P, S, tk, got, q, x, log):
     return impl
 
 
-@overload(ve_ybar, inline="always")
+@overload(ve_ybar, inline="always", jit_options=INTERNAL)
 def _ve_ybar(md, P, S, out):
     f = getattr(_mod(P), "ve_ybar", None)
     if f is None:
@@ -179,7 +180,7 @@ def _ve_ybar(md, P, S, out):
     return impl
 
 
-@overload(ve_dissipate, inline="always")
+@overload(ve_dissipate, inline="always", jit_options=INTERNAL)
 def _ve_dissipate(md, P, S, d):
     f = getattr(_mod(P), "ve_dissipate", None)
     if f is None:

@@ -28,6 +28,7 @@ import numpy as np
 from numba import njit, types
 from numba.extending import overload
 
+from pspm.core.inlining import INTERNAL
 from pspm.core.sampled import force_change_bound
 from pspm.coupling import interface as method
 from pspm.coupling._util import copy
@@ -97,7 +98,7 @@ Logs = namedtuple("Logs", ["x", "v", "f", "tau", "y", "ybar", "E", "ke", "W", "x
                            "vef", "vex"])
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", _nrt=False, **INTERNAL)
 def _ext(md, s, i, grasp, push, xh, vh, xi, vi):
     """External force [N] on axis i of side s: the operator (impedance or push) and the wall."""
     f = 0.0
@@ -110,7 +111,7 @@ def _ext(md, s, i, grasp, push, xh, vh, xi, vi):
     return f
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", _nrt=False, **INTERNAL)
 def _receive(md, ch, P, S, s, limit, it, ptr, newest, seen, stats):
     """Take the packets sent by the other side that arrived by tick ``limit``; True if one
     newer than the newest accepted came (``newest[s]`` is then its sequence number).  ``it``
@@ -191,7 +192,7 @@ def ve_tracked(A):
     raise NotImplementedError("compiled code only")
 
 
-@overload(ve_tracked, inline="always")
+@overload(ve_tracked, inline="always", jit_options=INTERNAL)
 def _ve_tracked(A):
     yes = isinstance(A, types.NamedTuple) and A.instance_class is AccH
 
@@ -241,7 +242,7 @@ def _complete_row(A):
     h[H_PEND] = 0.0
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", _nrt=False, **INTERNAL)
 def _track_ve(md, P, S, A, kv, x1, v1, yb1, xn, vn, fk, Tk, y, ybar):
     """Haptic mode, after VE update ``kv``: the proxy's storage V2 at t_k (its state x1, v1 at
     t_k, the set-position yb1 of the step, E after the event), the port work W2 of the steps
@@ -301,7 +302,7 @@ def _fold_tracking(A, x, last):
 
 # calls of their own (not inlined): the row's bookkeeping then leaves the tick loop's registers alone.
 # (Written out, not with _fold_side: with the helpers this one ran 4 ms slower per 20 s run.)
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", _nrt=False, **INTERNAL)
 def _track(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
     """Fold servo row ``it`` (t [s]) of both sides into the accumulators ``A`` (``sim.online``):
     the stored energy V, the port work W, the energy in flight, |x1 - x2|, finiteness, the
@@ -353,7 +354,7 @@ def _track(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
         f[F_FINAL_D] = np.sqrt(d2)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", _nrt=False, **INTERNAL)
 def _track_haptic(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
     """``_track`` in haptic mode: the device's row and the proxy's (its state and 1/2 M2 v^2, as
     logged); the row's energy waits for the VE updates of the coming quarter servo period
@@ -376,7 +377,7 @@ def _track_haptic(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
     _fold_tracking(A, x, last)
 
 
-@njit(cache=True, error_model="numpy", _nrt=False)
+@njit(cache=True, error_model="numpy", _nrt=False, **INTERNAL)
 def _ve_updates(md, ch, P, S, D, lg, log, A, it, t, kv, n_ve):
     """Haptic mode, servo tick ``it`` at t [s]: the VE's updates due by then from update ``kv`` on
     (one, or several if T_k < the servo period), then side 2's servo row; returns (kv, n_ve): the
@@ -438,7 +439,7 @@ def ve_updates(md, ch, P, S, D, lg, log, A, it, t, kv, n_ve):
     raise NotImplementedError("compiled code only")
 
 
-@overload(ve_updates, inline="always")
+@overload(ve_updates, inline="always", jit_options=INTERNAL)
 def _ve_updates_of(md, ch, P, S, D, lg, log, A, it, t, kv, n_ve):
     if isinstance(md, types.NamedTuple) and md.instance_class is ModelH:
         def impl(md, ch, P, S, D, lg, log, A, it, t, kv, n_ve):
@@ -455,7 +456,7 @@ def track_row(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
     raise NotImplementedError("compiled code only")
 
 
-@overload(track_row, inline="always")
+@overload(track_row, inline="always", jit_options=INTERNAL)
 def _track_row(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
     f = _track_haptic if (isinstance(A, types.NamedTuple) and A.instance_class is AccH) else _track
 
