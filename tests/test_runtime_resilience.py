@@ -212,6 +212,13 @@ def test_sigkill_leaves_every_file_parseable_up_to_its_last_second(tmp_path):
     for name in ("events.csv", "packets_sent.csv", "packets_received.csv"):
         _, body = parse_csv(out / name)
         assert len(body) > 50, name
+    # events.csv streamed as the controller's log starts over (EVENT_ROWS in memory): numbered
+    # 1..N without a gap, and up to within a second of the kill (an event per accepted packet)
+    h, rows = parse_csv(out / "events.csv")
+    k = [int(r[h.index("k")]) for r in rows]
+    assert k == list(range(1, len(k) + 1))
+    te = [float(r[h.index("t")]) for r in rows]
+    assert te[-1] - t[0] >= elapsed - 1.0 - 0.1, (te[-1] - t[0], elapsed)
 
 
 def _mount_tmpfs(path, size):

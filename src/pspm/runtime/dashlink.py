@@ -270,14 +270,10 @@ class SideLink:
             self._publish(side, row)
 
     def _publish(self, side, row):
-        ev = side.events
-        if ev.n > self._n_ev:
-            cols = ev.cols
-            e = ev.data()[self._n_ev:]
-            self._cum[0] += float(e[:, cols.index("dEx")].sum())
-            self._cum[1] += float(e[:, cols.index("dEy")].sum())
-            self._cum[2] += float(e[:, cols.index("dEd")].sum())
-            self._n_ev = ev.n
+        ev = side.event_totals()          # the whole run's (a streamed run keeps few rows in memory)
+        if ev["events"] > self._n_ev:
+            self._cum = [ev["dEx"], ev["dEy"], ev["dEd"]]
+            self._n_ev = ev["events"]
         sent = side.packets.sent_since(self._n_sent)
         self._n_sent = side.packets.n_sent
         recv = side.packets.received_since(self._n_recv)

@@ -69,6 +69,10 @@ HOLD_MAX = 0.5
 NO_SESSION_AFTER = 5.0
 #: [bytes] held on the run directory's disk for the final summary.json (``stream_to``)
 RESERVE = 1 << 16
+#: rows of the controller's event log kept in memory by a run that streams its logs
+#: (``stream_to``): each tick's events go to events.csv's stream and the log starts over, so a
+#: run of hours holds this many rows (~150 B each), not ~0.1 GB an hour
+EVENT_ROWS = 256
 
 
 class SideFault(RuntimeError):
@@ -100,14 +104,16 @@ class _Table:
 
 class _Events:
     """The side's event rows as events.csv has them (``sim.output.side_events_table`` of the
-    controller's log): ``n``, ``cols``, ``data()``."""
+    controller's log): ``n`` (every event of the run), ``cols``, ``data()`` (the rows in memory:
+    all of them, unless the run streams its logs, ``stream_to``, which keeps only those not yet
+    handed to events.csv; ``Side.event_totals`` has the sums over the whole run)."""
 
     def __init__(self, side):
         self._side = side
 
     @property
     def n(self):
-        return int(self._side.st.fl[ctl.F_NEV])
+        return self._side._ev_base + int(self._side.st.fl[ctl.F_NEV])
 
     @property
     def cols(self):
@@ -231,6 +237,10 @@ class Side:
         self._log_dir = None      # ``stream_to``: the run directory the loop writes as it runs
         self._logs = None         # its RunLogs while the loop runs
         self._logged = [0, 0, 0]  # events, packets sent, packets received already streamed
+        # events streamed to events.csv and dropped from the controller's log (``_stream``), and
+        # their sums of dEx, dEy, dEd [J]: with the rows still in the log, the whole run's
+        self._ev_base = 0
+        self._ev_sums = np.zeros(3)
         self.no_session_said = False
         self.say = None           # callable(str): one line for the operator (``pspm side``: stderr)
 
@@ -262,6 +272,13 @@ class Side:
     def held_sum(self):
         """What the held control dissipated, summed [J]."""
         return float(self.st.sc[ctl.S_HELD_SUM])
+
+    def event_totals(self):
+        """The whole run's events: ``{"events", "dEx", "dEy", "dEd"}`` (count; energy sent, credited,
+        discarded [J]), whether their rows are still in memory or already in events.csv."""
+        ev = ctl.event_log(self.st)
+        return {"events": self.events.n, "dEx": float(self._ev_sums[0] + ev["dEx"].sum()),
+                "dEy": float(self._ev_sums[1] + ev["dEy"].sum()), "dEd": float(self._ev_sums[2] + ev["dEd"].sum())}
 
     def _grow_events(self):
         """Room for more event rows (the controller logs into preallocated arrays)."""
@@ -554,13 +571,18 @@ class Side:
         if servo_row is not None:
             st["servo"].add(servo_row)
         m = int(self.st.fl[ctl.F_NEV])
-        if m > self._logged[0]:
+        if m:
+            # the rows made since the last call, numbered on from the ones already streamed; then
+            # the controller's log starts over (its sums kept): memory bounded for a run of hours
             e = ctl.event_log(self.st)
-            i = self._logged[0]
-            _, tab = side_events_table(self.side, {k: v[i:m] for k, v in e.items()}, self.n)
+            e["k"] = e["k"] + self._ev_base
+            _, tab = side_events_table(self.side, e, self.n)
             for row in tab:
                 st["events"].add(row)
-            self._logged[0] = m
+            self._ev_sums += (e["dEx"].sum(), e["dEy"].sum(), e["dEd"].sum())
+            self._ev_base += m
+            self.st.fl[ctl.F_NEV] = 0
+            self._logged[0] = self._ev_base
         pk = self.packets
         for i, q in enumerate(pk.sent_since(self._logged[1]), self._logged[1]):
             st["sent"].add((i, f"{int(q['session']):016x}" if q["sent"] else "", int(q["seq"]), q["t_send"], q["dE"]))
@@ -625,8 +647,9 @@ class Side:
         dev.start()
         n_ticks = int(round(duration / Ts)) + 1
         # the controller's state, its event log sized for an event per tick of the run at most
-        # (grown if a longer run needs more)
-        self.st = ctl.new_state(self.p, np.zeros(n), min(n_ticks, 1 << 16) + 1)
+        # (grown if a longer run needs more); a streamed run's starts over every tick
+        rows = EVENT_ROWS if self._logs is not None else 1 << 16
+        self.st = ctl.new_state(self.p, np.zeros(n), min(n_ticks, rows) + 1)
         st = self.st
         x_prev = np.zeros(n)
         tau_app = np.zeros(n)                  # the force applied over the last tick [N]
@@ -716,8 +739,8 @@ class Side:
 
     def metrics(self, wall):
         per, d = self.periods, self.delays
-        ev = ctl.event_log(self.st)
-        m = {"side": self.side, "wall_seconds": wall, "ticks": int(self.servo.n), "events": int(self.events.n),
+        ev = self.event_totals()
+        m = {"side": self.side, "wall_seconds": wall, "ticks": int(self.servo.n), "events": int(ev["events"]),
              "servo_period_p50": per.percentile(50) or 0.0, "servo_period_p99": per.percentile(99) or 0.0,
              "servo_period_max": per.max or 0.0, "deadline_misses": int(self.misses),
              "tick_lateness_p50": self.lateness.percentile(50), "tick_lateness_p99": self.lateness.percentile(99),
@@ -731,8 +754,8 @@ class Side:
              "transport": self.transport.stats(), "ledger": self.ledger.stats(), "insecure": self.insecure,
              "one_way_delay_mean": d.mean, "one_way_delay_p50": d.percentile(50),
              "one_way_delay_p99": d.percentile(99), "one_way_delay_max": d.max,
-             "energy_sent": float(ev["dEx"].sum()), "energy_received": float(ev["dEy"].sum()),
-             "energy_discarded": float(ev["dEd"].sum()), "events_unlogged": int(self.st.fl[ctl.F_NOLOG]),
+             "energy_sent": ev["dEx"], "energy_received": ev["dEy"],
+             "energy_discarded": ev["dEd"], "events_unlogged": int(self.st.fl[ctl.F_NOLOG]),
              "held_dissipation": float(self.held_sum), "debt_max": float(self.debt_max),
              "debt_final": float(self.debt), "watchdog": getattr(self.dev, "watchdog", None),
              "watchdog_cuts": int(self.cut_ticks),
