@@ -10,10 +10,14 @@ side (its world scripted), whose servo.csv, events.csv and ve.csv are streamed t
 Sizes and counters are asserted, never a wall-clock time.
 """
 import csv
+import json
+import signal
 
 import numpy as np
 import pytest
 from conftest import IN_CI
+from test_runtime import HANG, key_env, progress, side_cmd, start, stop_all, wait_for
+from test_runtime_resilience import parse_csv
 from test_side_controller import (
     TS,
     DyadicClock,
@@ -25,11 +29,14 @@ from test_side_controller import (
     script,
     ve_script,
 )
-from test_side_loop import T0
+from test_side_loop import T0, FakeNet
 
 import pspm.runtime.side as rs
 from pspm.core import side as ctl
-from pspm.runtime.side import Side
+from pspm.runtime import wire
+from pspm.runtime.session import Transport
+from pspm.runtime.side import NO_SESSION_AFTER, Side
+from pspm.runtime.teleop import free_ports
 from pspm.sim.output import FMT, side_events_table
 
 #: rows of the controller's log kept by the streamed runs below (small: the log starts over
@@ -65,12 +72,13 @@ class Watch:
     memory and the most rows in it, over the run."""
 
     def __init__(self):
-        self.side, self.cap, self.held = None, 0, 0
+        self.side, self.cap, self.held, self.ve = None, 0, 0, 0
 
     def __call__(self, it):
         st = self.side.st
         self.cap = max(self.cap, len(st.evf), len(st.evx))
         self.held = max(self.held, int(st.fl[ctl.F_NEV]))
+        self.ve = max(self.ve, len(getattr(self.side, "ve_rows", ())))
 
 
 def device_run(cfg, n_ticks, seed, out=None):
@@ -170,3 +178,91 @@ def ve_run(cfg, monkeypatch, seed, out=None, say=None):
         if out is not None:
             s.write(out, m)
     return s, m, watch
+
+
+def test_a_long_streamed_mujoco_ve_run_is_bounded_and_its_files_are_the_whole_runs(tmp_path, monkeypatch):
+    """30 s of the MuJoCo VE side (~1,000 updates, its world scripted): streamed, the controller's
+    log holds at most ROWS + 1 rows and ve.csv's rows are not kept (before: every row of ve.csv
+    in a list, and every event row, until the end); servo.csv, events.csv and ve.csv are, byte
+    for byte, those of the same run written whole at its end; the audit's sums the same."""
+    _need_mujoco()
+    monkeypatch.setattr(rs, "EVENT_ROWS", ROWS)
+    cfg = _mj_cfg("duration=30")
+    s_mem, m_mem, w_mem = ve_run(cfg, monkeypatch, seed=4, out=None)
+    s_mem.write(tmp_path / "whole", m_mem)
+    s, m, w = ve_run(cfg, monkeypatch, seed=4, out=tmp_path / "slave")
+    n_up = m_mem["ve_steps"]
+    assert n_up > 500 and w_mem.ve >= n_up - 1 and w_mem.cap >= m_mem["events"]
+    assert w.cap <= ROWS + 1 and w.held <= ROWS and w.ve <= 1, (w.cap, w.held, w.ve)
+    assert m["ve_steps"] == n_up and m["events"] == m_mem["events"] > 500 and m["ticks"] == m_mem["ticks"]
+    for name in ("servo.csv", "events.csv", "ve.csv"):
+        assert (tmp_path / "slave" / name).read_text() == (tmp_path / "whole" / name).read_text(), name
+    _, ve = read_rows(tmp_path / "slave" / "ve.csv")
+    assert len(ve) == n_up
+    for key in ("ve_generated_energy", "ve_generated_net", "ve_audit_charged", "ve_T_mean", "energy_sent",
+                "energy_received", "energy_discarded"):
+        assert m[key] == pytest.approx(m_mem[key], rel=1e-12, abs=1e-18), key
+    assert m["ve_generated_steps"] == m_mem["ve_generated_steps"]
+    assert json.loads((tmp_path / "slave" / "summary.json").read_text())["aborted"] is False
+
+
+@pytest.mark.parametrize("peer_key", [None, bytes(range(1, 33))], ids=["no-peer", "another-key"])
+def test_a_mujoco_ve_without_a_session_says_why(peer_key, monkeypatch):
+    """A MuJoCo VE that has no session after NO_SESSION_AFTER s says why, once, as the device side
+    does: nothing arrived at all (no peer), or hellos that failed their MAC (another key)."""
+    _need_mujoco()
+    from pspm.runtime import mujoco_side
+
+    cfg = _mj_cfg(f"duration={NO_SESSION_AFTER + 1.5}")
+    monkeypatch.setattr(mujoco_side, "world_step", lambda mujoco, sc, ybar, K, B, T, x, v: (0.0, 0.0, 0.0, 0 * x))
+    fc = FastClock()
+    lines = []
+    s = mujoco_side.MujocoVESide(cfg, 2, bind=("127.0.0.1", 0), peer=("127.0.0.1", 9), key=bytes(range(32)),
+                                 clock=fc.clock, sleep=fc.sleep)
+    s.say = lines.append
+    if peer_key is not None:             # a master with another key: its hellos every second
+        s.sock.close()
+        other = Transport(peer_key, initiator=True, prologue=wire.prologue(cfg), dof=cfg["dof"])
+        s.sock = net = FakeNet(fc, other)
+        net.inbox += [(fc.now + 0.5 + j, other.poll(fc.now + j)[0]) for j in range(int(NO_SESSION_AFTER) + 1)]
+    with s:
+        s.run()
+    assert s.transport.live is None
+    assert len(lines) == 1 and lines[0].startswith("no session after"), lines
+    if peer_key is None:
+        assert "nothing at all arrived" in lines[0] and "waited for hellos" in lines[0], lines[0]
+    else:
+        assert "failed authentication" in lines[0] and "another key" in lines[0], lines[0]
+
+
+def test_sigkill_leaves_the_mujoco_ve_files_parseable_up_to_its_last_second(tmp_path):
+    """``pspm side slave mj-wall`` (the MuJoCo VE) killed with SIGKILL at ~2.5 s of a 10 s run:
+    summary.json says it did not finish, and servo.csv, events.csv, ve.csv and the packet logs
+    hold whole rows up to within a second of its last progress record (on its own clock).
+    Before: ve.csv absent, the others header-only or absent."""
+    _need_mujoco()
+    pm, ps = free_ports(2)
+    env, _ = key_env()
+    out = tmp_path / "slave"
+    procs = [start(side_cmd("slave", ps, pm, out, scenario="mj-wall", duration=10, progress=True), env,
+                   tmp_path / "slave.log"),
+             start(side_cmd("master", pm, ps, tmp_path / "master", scenario="mj-wall", duration=10), env,
+                   tmp_path / "master.log")]
+    try:
+        wait_for(lambda: (progress(out) or {}).get("elapsed", 0) >= 2.5, "2.5 s of the VE", procs)
+        elapsed = progress(out)["elapsed"]
+        procs[0].send_signal(signal.SIGKILL)
+        procs[0].wait(timeout=HANG)
+    finally:
+        stop_all(procs)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["aborted"] is True and s["reason"].startswith("not finished"), s["reason"]
+    h, rows = parse_csv(out / "servo.csv")
+    t = [float(r[0]) for r in rows]
+    assert t and t[-1] - t[0] >= elapsed - 1.0 - 0.06, (t[-1] - t[0], elapsed)     # 0.06: one VE update (T_max 50 ms)
+    hv, ve = parse_csv(out / "ve.csv")
+    assert [int(r[0]) for r in ve] == list(range(len(ve))) and len(ve) >= len(rows) - 1
+    he, ev = parse_csv(out / "events.csv")
+    assert [int(r[he.index("k")]) for r in ev] == list(range(1, len(ev) + 1)) and len(ev) > 10
+    for name in ("packets_sent.csv", "packets_received.csv"):
+        assert len(parse_csv(out / name)[1]) > 10, name

@@ -18,10 +18,13 @@ audit's charge with ``ve.audit = "charge"``), send one packet, and advance the w
 
 Outputs (the per-side run directory): servo.csv a row per VE update (t on the host clock, the
 proxy's x2, v2, f2, tau2, y2, ybar2, E2, ke2), events.csv, the packet logs, and ve.csv (the
-contract's columns with the world's energy audit).  The side rule is the controller's
-(``pspm.core.side``, as in the simulator's driver): this loop only feeds it the proxy's position,
-the packets, the coupling's held dissipation and the audit's charge.  May import: pspm.core, pspm.runtime,
-pspm.sim; ``mujoco`` lazily.
+contract's columns with the world's energy audit).  Under ``pspm side`` (``Side.stream_to``) all
+of them are streamed as the device side's are (``runlog``: whole rows on disk at least twice a
+second, a SIGKILL loses at most the last second; memory bounded for a run of hours: the audit's
+sums are kept, not its rows), and a VE with no session after ``NO_SESSION_AFTER`` s says why.
+The side rule is the controller's (``pspm.core.side``, as in the simulator's driver): this loop
+only feeds it the proxy's position, the packets, the coupling's held dissipation and the audit's
+charge.  May import: pspm.core, pspm.runtime, pspm.sim; ``mujoco`` lazily.
 """
 import gc
 from pathlib import Path
@@ -29,9 +32,11 @@ from pathlib import Path
 import numpy as np
 
 from pspm.core import side as ctl
-from pspm.runtime.side import RECV_BUDGET, Side
+from pspm.runtime import side as rside
+from pspm.runtime.runlog import LogFull
+from pspm.runtime.side import RECV_BUDGET, Side, SideFault
 from pspm.sim.mujoco_ve import import_mujoco, load_scene, proxy_state, world_energy, world_step
-from pspm.sim.output import VE_AXES, VE_WORLD, axis_names, write_csv
+from pspm.sim.output import FMT, VE_AXES, VE_WORLD, axis_names, write_csv
 from pspm.sim.run import ve_intervals
 
 
@@ -66,8 +71,24 @@ class MujocoVESide(Side):
             vcols += axis_names(c, n)
         vcols += ["E", *VE_WORLD]
         self.ve_cols = vcols
-        self.ve_rows = []
-        self.ve_G = []
+        self.ve_rows = []         # rows of ve.csv not yet streamed (all of them when not streaming)
+        # the audit's sums over the run: steps, generated energy (positive steps, net), steps that
+        # generated, charged [J], sum of T_k [s]
+        self._ve_sums = {"steps": 0, "G_pos": 0.0, "G_net": 0.0, "G_steps": 0, "charged": 0.0, "T": 0.0}
+
+    def _open_logs(self):
+        super()._open_logs()
+        self._logs.open("ve", self._log_dir / "ve.csv", self.ve_cols,
+                        ["%d" if c == "k" else "%.17g" if c in ("t", "T") else FMT for c in self.ve_cols])
+
+    def _stream(self, now, servo_row=None, final=False):
+        logs = self._logs
+        if logs is not None and logs.failed is None:
+            ve = logs.streams["ve"]
+            for r in self.ve_rows:
+                ve.add(r)
+            self.ve_rows.clear()       # on its way to disk: memory bounded for a run of hours
+        super()._stream(now, servo_row, final)
 
     def run(self, *, duration=None, progress=None):
         """Run the VE for ``duration`` [s] (default: the scenario's) or until ``stop``."""
@@ -94,9 +115,17 @@ class MujocoVESide(Side):
         self._frozen = True
         if self.realtime is not None:
             self.realtime.enter()
+        if self._log_dir is not None:
+            try:
+                self._open_logs()
+            except LogFull as exc:
+                self.fault = f"run directory not writable, the run stops: {exc}"
+                raise SideFault(self.fault) from None
         proxy_state(sc, x, v)
         n_up = len(T_draw)
-        self.st = st = ctl.new_state(self.p, x.copy(), min(n_up, 1 << 16) + 1)
+        # the event log: a row per update at most (a streamed run's starts over every update)
+        rows = rside.EVENT_ROWS if self._logs is not None else 1 << 16
+        self.st = st = ctl.new_state(self.p, x.copy(), min(n_up, rows) + 1)
         ybar, y, ylatest = st.vec[ctl.V_YBAR], st.vec[ctl.V_Y], np.zeros(n)
         t0 = self.clock()
         t_rel, k, last_wall, next_progress = 0.0, 0, None, t0
@@ -139,6 +168,17 @@ class MujocoVESide(Side):
             r[1 + 6 * n] = E_k
             r[2 + 6 * n] = 0.5 * float(np.sum(sc.mass * v_k * v_k))
             self.ve_rows.append([k, t, T, *x_k, *v_k, *x, *v, *f, *ybar, E_k, Ew0, Ew1, W, G, Dh, charged])
+            vs = self._ve_sums
+            vs["steps"] += 1
+            vs["G_net"] += G
+            vs["charged"] += charged
+            vs["T"] += T
+            if G > 0.0:
+                vs["G_pos"] += G
+                vs["G_steps"] += 1
+            if self._logs is not None:
+                self._stream(now, r)
+            self._say_no_session(t - t0)
             busy = self.clock() - now
             if progress is not None and now >= next_progress:
                 progress(self, t - t0)
@@ -152,16 +192,17 @@ class MujocoVESide(Side):
 
     def metrics(self, wall):
         m = super().metrics(wall)
-        G = np.array([r[-3] for r in self.ve_rows]) if self.ve_rows else np.zeros(0)
-        m.update(ve_steps=len(self.ve_rows), ve_generated_energy=float(G[G > 0].sum()),
-                 ve_generated_net=float(G.sum()), ve_generated_steps=int((G > 0).sum()),
-                 ve_audit_charged=float(sum(r[-1] for r in self.ve_rows)),
-                 ve_T_mean=float(np.mean([r[2] for r in self.ve_rows])) if self.ve_rows else None)
+        vs = self._ve_sums
+        m.update(ve_steps=vs["steps"], ve_generated_energy=float(vs["G_pos"]), ve_generated_net=float(vs["G_net"]),
+                 ve_generated_steps=vs["G_steps"], ve_audit_charged=float(vs["charged"]),
+                 ve_T_mean=vs["T"] / vs["steps"] if vs["steps"] else None)
         return m
 
     def write(self, out, metrics, *, aborted=None):
+        streamed = self._logs is not None      # ve.csv then streamed with the others, completed by Side.write
         super().write(out, metrics, aborted=aborted)
-        tab = np.array(self.ve_rows, float) if self.ve_rows else np.zeros((0, len(self.ve_cols)))
-        write_csv(Path(out) / "ve.csv", self.ve_cols, tab)
+        if not streamed:
+            tab = np.array(self.ve_rows, float) if self.ve_rows else np.zeros((0, len(self.ve_cols)))
+            write_csv(Path(out) / "ve.csv", self.ve_cols, tab)
 
 

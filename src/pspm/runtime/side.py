@@ -502,6 +502,14 @@ class Side:
         self.ledger.sent(t, dE)       # what may come back as echo: outside the cap on net inflow
         self._sendraw(data)
 
+    def _say_no_session(self, elapsed):
+        """Once, after ``NO_SESSION_AFTER`` s of a run (``elapsed`` [s]) still without a session: say why
+        (``no_session_reason``) through ``say``."""
+        if (not self.no_session_said and self.transport.live is None and self.say is not None
+                and elapsed >= NO_SESSION_AFTER):
+            self.no_session_said = True
+            self.say(self.no_session_reason(elapsed))
+
     def no_session_reason(self, elapsed):
         """One line: why there is no session after ``elapsed`` [s], from what arrived."""
         d = self.decode_stats.as_dict()
@@ -723,10 +731,7 @@ class Side:
                 self.link.tick(self, r, it)
             if self._logs is not None:
                 self._stream(now, r)
-            if (not self.no_session_said and self.transport.live is None and self.say is not None
-                    and t - t0 >= NO_SESSION_AFTER):
-                self.no_session_said = True
-                self.say(self.no_session_reason(t - t0))
+            self._say_no_session(t - t0)
             if dev.simulated:
                 dev.advance()
             if progress is not None and now >= next_progress:
