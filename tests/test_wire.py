@@ -673,6 +673,27 @@ def test_crypto_costs():
         assert 0 < res[k] < math.inf, k
 
 
+def test_crypto_costs_with_the_default_count_of_replayed_hellos():
+    """More replayed hellos than ``session.FORGET`` seconds: the bench's replays, a second apart,
+    outlived FORGET, the responder took one again and voided the pending session, and every
+    data datagram failed (``pspm bench`` raised "data rejected (budget)")."""
+    res = crypto_costs(n=50, n_handshakes=int(session_mod.FORGET) + 10)
+    assert res["open_us"] > 0
+
+
+def test_bench_transport_only(capsys):
+    """``pspm bench --transport --no-flood --json``: the transport's figures and the host's load,
+    none of the simulator's."""
+    import json
+
+    from conftest import run_cli
+
+    assert run_cli("bench", "--transport", "--no-flood", "--json") == 0
+    res = json.loads(capsys.readouterr().out)
+    assert set(res) == {"udp_loopback", "crypto", "host"}
+    assert len(res["host"]["load_before"]) == 3 and res["host"]["cpus"] >= 1
+
+
 # --- issue 23: the door stays open, a forged reply changes nothing, the window holds -----------
 
 def test_junk_hellos_never_reach_the_rate_limit():

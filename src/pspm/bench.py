@@ -61,7 +61,10 @@ def crypto_costs(n=5000, n_handshakes=200, dof=1):
     a, b, hello = pairs[-1]
     t0 = time.perf_counter()
     for i in range(n_handshakes):
-        why = b.receive(hello, 1.0 + i)[0]      # a second apart: within the responder's hello rate
+        # 1 ms apart: a replay is refused on its stamp before the hello rate, and all within
+        # session.FORGET of the hello taken (a second apart, the responder forgot the stamp after
+        # 30 s, as for a restarted peer, took the replay again and voided the pending session)
+        why = b.receive(hello, 1.0 + 1e-3 * i)[0]
     hello_replay = (time.perf_counter() - t0) / n_handshakes * 1e6
     if why != "hello_replay":
         raise RuntimeError(f"crypto bench: a replayed hello was not refused as such ({why})")
@@ -238,11 +241,24 @@ def bench_compare(scenario="contact", repeat=5, duration=140.0):
             "core_seconds": sum(per.values())}
 
 
-def bench(repeat=5, names=BENCH_SCENARIOS, udp=True, flood=True, compare=True):
+def bench(repeat=5, names=BENCH_SCENARIOS, udp=True, flood=True, compare=True, sim=True):
     """{name: {realtime_factor, core_seconds, cold_start_seconds, simulated_seconds}} and, with
     ``compare``, ``compare`` (``bench_compare``); with ``udp``, ``udp_loopback``: the round trip
     of a packet through seal, socket, replay window and open on loopback (p50, p99 [us]) and
-    ``crypto`` (``crypto_costs``); with ``flood``, ``flood`` (``flood_bench``)."""
+    ``crypto`` (``crypto_costs``); with ``flood``, ``flood`` (``flood_bench``).  ``sim=False``
+    (``pspm bench --transport``): the transport's figures only, with ``host`` (the date, the
+    CPUs and the load average before and after)."""
+    if not sim:
+        load0 = os.getloadavg()
+        res = {}
+        if udp:
+            res["udp_loopback"] = loopback_roundtrip(n=2000)
+            res["crypto"] = crypto_costs()
+        if flood:
+            res["flood"] = flood_bench()
+        res["host"] = {"date": time.strftime("%Y-%m-%d"), "cpus": os.cpu_count(), "load_before": list(load0),
+                       "load_after": list(os.getloadavg())}
+        return res
     res = {}
     for name in names:
         cfg = resolve(name)

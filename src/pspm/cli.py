@@ -139,11 +139,15 @@ def _cmd_bench(a):
                   f"{r['parallel_efficiency']:.2f} (fan-out {r['fanout_efficiency']:.2f}, against the core alone "
                   f"{r['core_efficiency']:.2f})")
         return 0
-    res = bench(repeat=a.repeat, flood=not a.no_flood)
+    res = bench(repeat=a.repeat, flood=not a.no_flood, sim=not a.transport)
     if a.json:
         print(json.dumps(res))
     else:
         for name, r in res.items():
+            if name == "host":
+                print(f"{'host':<12} {r['date']}, {r['cpus']} CPUs, load average {r['load_before'][0]:.2f} before, "
+                      f"{r['load_after'][0]:.2f} after")
+                continue
             if name == "c_loop":
                 if "skipped" in r:
                     print(f"{'c loop':<12} skipped: {r['skipped']}")
@@ -469,6 +473,9 @@ def _parser():
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("--repeat", type=int, default=5, help="timed repetitions (best is reported)")
     b.add_argument("--no-flood", action="store_true", help="skip the flood benchmark (two 4 s side runs)")
+    b.add_argument("--transport", action="store_true",
+                   help="only the transport's figures (loopback round trip, crypto, the flood unless --no-flood), "
+                   "with the date and the load average")
     b.add_argument("--lateness", action="store_true",
                    help="instead: a side's tick lateness (p50, p99, max) and deadline misses without and with "
                    "--realtime")
