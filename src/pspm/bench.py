@@ -347,14 +347,18 @@ def _peer_socket(port):
     return s
 
 
-def flood_run(seconds=4.0, rate=0.0, scenario="teleop-demo", workdir=None, realtime=False, kind="mixed"):
+def flood_run(seconds=4.0, rate=0.0, scenario="teleop-demo", workdir=None, realtime=False, kind="mixed",
+              decoy=False):
     """One ``pspm side slave`` process for ``seconds`` with this process as its master (a key
     holder: the handshake, then a packet every period), and, with ``rate`` > 0, a flood from the
     master's own address at ``rate`` datagrams per second: ``kind`` "mixed", a third each of
     forgeries in the live session (fresh sequence numbers, random ciphertext: each would cost a
     decryption), replays of one genuine datagram and random bytes; "forged", forgeries only, half
     of them aimed at the next sequence numbers of the genuine stream (as an injector that sees
-    the traffic would), half far ahead.  ``realtime``: the side runs with ``--realtime``.  Returns
+    the traffic would), half far ahead.  ``decoy``: the same flood made and sent, but to a socket
+    of this process that never reads it, not to the side (the host bears the flooder and the
+    kernel's work; the side reads nothing of it): the control that tells the side's own cost of
+    a flood from the host's.  ``realtime``: the side runs with ``--realtime``.  Returns
     the side's servo period and tick lateness percentiles, deadline misses, receive counts and
     what ``--realtime`` was granted."""
     import json
@@ -383,6 +387,8 @@ def flood_run(seconds=4.0, rate=0.0, scenario="teleop-demo", workdir=None, realt
             cmd.append("--realtime")
         env = {k: v for k, v in os.environ.items() if k != "PSPM_KEY"}
         sock = _peer_socket(peer_port)
+        sink = _peer_socket(0) if decoy else None        # the decoy's flood goes there, unread
+        flood_to = sink.getsockname() if decoy else ("127.0.0.1", port)
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         t = Transport(key, initiator=True, prologue=wire.prologue(cfg), dof=cfg["dof"])
         to = ("127.0.0.1", port)
@@ -432,7 +438,7 @@ def flood_run(seconds=4.0, rate=0.0, scenario="teleop-demo", workdir=None, realt
                         else:
                             f = rng.bytes(int(rng.integers(1, 200)))
                         try:
-                            sock.sendto(f, to)
+                            sock.sendto(f, flood_to)
                             sent_flood += 1
                         except OSError:
                             pass
@@ -444,6 +450,8 @@ def flood_run(seconds=4.0, rate=0.0, scenario="teleop-demo", workdir=None, realt
                 proc.kill()
                 proc.wait()
             sock.close()
+            if sink is not None:
+                sink.close()
         m = json.loads((out / "summary.json").read_text())["metrics"]
     dec = m["decode"]
     return {"servo_period_p50": m["servo_period_p50"], "servo_period_p99": m["servo_period_p99"],
@@ -478,13 +486,17 @@ def lateness_bench(seconds=10.0, pairs=2):
 
 
 def flood_bench(seconds=4.0, rate=20000.0, kind="mixed"):
-    """Tick lateness of a side under a bounded loopback flood: ``flood_run`` quiet, then at
-    ``rate`` datagrams per second of ``kind``.  The goal: the servo period p99 under the flood
-    within 2x of the quiet one (``ratio``)."""
+    """Tick lateness of a side under a bounded loopback flood: ``flood_run`` quiet, then the
+    decoy (the same flood sent elsewhere: what the flooder costs the host), then at ``rate``
+    datagrams per second of ``kind`` to the side.  The goal: the servo period p99 under the
+    flood within 2x of the quiet one (``ratio``); ``ratio_decoy`` is the flood's p99 over the
+    decoy's, the side's own share (on 2 cores the flooder's share dominates)."""
     quiet = flood_run(seconds, 0.0)
+    decoy = flood_run(seconds, rate, kind=kind, decoy=True)
     flooded = flood_run(seconds, rate, kind=kind)
-    return {"seconds": seconds, "rate": rate, "quiet": quiet, "flooded": flooded, "flood_sent": flooded["flood_sent"],
-            "ratio": flooded["servo_period_p99"] / quiet["servo_period_p99"]}
+    return {"seconds": seconds, "rate": rate, "quiet": quiet, "decoy": decoy, "flooded": flooded,
+            "flood_sent": flooded["flood_sent"], "ratio": flooded["servo_period_p99"] / quiet["servo_period_p99"],
+            "ratio_decoy": flooded["servo_period_p99"] / decoy["servo_period_p99"]}
 
 
 #: the random network conditions of ``bench_sweep``

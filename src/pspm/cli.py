@@ -171,11 +171,14 @@ def _cmd_bench(a):
                       f"each): {r['core_seconds']:.2f} s of core ({per} ms; goal < 2 s)")
                 continue
             if name == "flood":
-                q, f = r["quiet"], r["flooded"]
+                q, f, d = r["quiet"], r["flooded"], r["decoy"]
                 print(f"{'flood':<12} servo period p99 {1e3 * q['servo_period_p99']:.3f} ms quiet, "
                       f"{1e3 * f['servo_period_p99']:.3f} ms under {r['rate']:.0f} datagrams/s "
-                      f"({r['ratio']:.2f}x; goal <= 2x); deadline misses {q['deadline_misses']} / "
-                      f"{f['deadline_misses']}; flood datagrams read {f['flood_read']} of {r['flood_sent']}")
+                      f"({r['ratio']:.2f}x; goal <= 2x); {1e3 * d['servo_period_p99']:.3f} ms with the same flood "
+                      f"sent elsewhere (the flooder's cost to the host; the flood {r['ratio_decoy']:.2f}x of it); "
+                      f"deadline misses {q['deadline_misses']} / {d['deadline_misses']} / {f['deadline_misses']}; "
+                      f"flood datagrams read {f['flood_read']} of {r['flood_sent']}, genuine delivered "
+                      f"{f['ok']} of {f['packets_sent_genuine']}")
                 continue
             what = f" (MuJoCo VE, T_k = {1e3 * r['ve_T']:g} ms, with logs; goal >= 100x)" if "ve_T" in r else ""
             print(f"{name:<12} {r['simulated_seconds']:>7g} s simulated in {1e3 * r['core_seconds']:.1f} ms "
