@@ -7,6 +7,8 @@ def _quad(d, K):
 
 
 def _K(cfg, side, n):
+    if cfg["mode"] == "wall" and side == "master":      # the device's set-position is the wall's
+        return np.broadcast_to(np.asarray(cfg["wall"]["K"], float), (n,))
     return np.broadcast_to(np.asarray(cfg[side]["K"], float), (n,))
 
 
@@ -109,6 +111,10 @@ def pending_credit(res, s):
     enc = np.broadcast_to(np.asarray(cfg[side]["encoder"], float), (n,))
     if np.any(enc > 0):     # the reading-error bound of each change of force (``sampled.force_change_bound``)
         h[1:] -= (enc * np.abs(np.diff(tap[:-1], axis=0))).sum(axis=1)
+    bt = np.broadcast_to(np.asarray(cfg[side].get("friction_trusted", 0.0), float), (n,))
+    if cfg["pspm"]["enabled"] and res.method in (None, "pspm") and np.any(bt > 0):   # mode wall: the trusted damping (``core.side.book_trusted``)
+        d = np.maximum(np.abs(dx) - 2.0 * enc, 0.0)
+        h += (bt * d * d).sum(axis=1) * cfg["servo_rate"]
     N = len(res.t)
     H = np.concatenate([[0.0], np.cumsum(h)])[:N]                   # booked over ticks < j
     eps = 0.25 / cfg["servo_rate"]                 # an event and the servo row of its tick
@@ -222,7 +228,9 @@ def not_passive_reasons(m, cfg):
     from pspm.scenarios.conditions import held_violations
 
     out = [v.message for v in held_violations(cfg)]
-    if not cfg["pspm"]["enabled"]:
+    if cfg["mode"] == "wall" and not cfg["pspm"]["enabled"]:
+        out.append("PSPM off (pspm.enabled = false: the plain wall, passive only by the device's own damping)")
+    elif not cfg["pspm"]["enabled"]:
         out.append("PSPM off (pspm.enabled = false: plain delayed PD coupling, no passivity claimed)")
     elif cfg["pspm"].get("sampling") == "continuous":
         out.append("pspm.sampling = 'continuous': D_min (5) as if the control (2) were continuous, which a "
@@ -326,6 +334,24 @@ def ve_audit(ve):
             "ve_world_energy_change": float(ve["E_w_next"][-1] - ve["E_w"][0]) if len(G) else 0.0}
 
 
+def cfg_mode(res):
+    return res.config["mode"]
+
+
+def wall_metrics(res):
+    """Mode wall: how far the device went into the wall [m] (``wall_penetration_max``, the true x),
+    how far the set-position ybar went past it [m] (``wall_ybar_past_max``: 0 for the plain wall;
+    PSPM's wall giving way), the ticks in contact (the reading beyond the wall), and the final reservoir [J]."""
+    w = res.config["wall"]
+    s, xw = float(w["side"]), float(w["x"])
+    sv = res.servo
+    pen = s * (sv["x"][0][:, 0] - xw)
+    past = s * (sv["ybar"][0][:, 0] - xw)
+    contact = s * (sv["xr"][0][:, 0] - xw) > 0
+    return {"wall_penetration_max": float(max(pen.max(), 0.0)), "wall_ybar_past_max": float(max(past.max(), 0.0)),
+            "wall_contact_ticks": int(contact.sum()), "E_final1": float(sv["E"][0][-1])}
+
+
 def compute_metrics(res):
     """All the metrics of a run, as a JSON-ready dict."""
     V, W = passivity_series(res)
@@ -383,6 +409,8 @@ def compute_metrics(res):
     m["coordination"] = coordination(res)
     m["final_abs_x1_minus_x2"] = float(np.linalg.norm(res.servo["x"][0][-1] - res.servo["x"][1][-1]))
     m["network"] = res.network
+    if cfg_mode(res) == "wall":
+        m.update(wall_metrics(res))
     m.update(windowed_passivity(res, V, W))
     m["passive"] = bool(m["passivity_margin_windowed"] >= -m["passivity_tolerance"])
     m["not_passive_reasons"] = [] if m["passive"] else not_passive_reasons(m, res.config)

@@ -174,6 +174,36 @@ def book_tick_cut(p, st, r_prev, r_cut, r, tau_app, tau, dt):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def book_trusted(st, bt, r_prev, r, dt, enc):
+    """Book the least the device's own viscous damping dissipated over the tick just ended, as
+    the held control's dissipation (and the samples bound's): ``bt`` (n,) [N s/m] a trusted lower
+    bound b_t of that damping, the readings from ``r_prev`` to ``r`` (n,) [m] over ``dt`` [s],
+    ``enc`` (n,) their error bound [m].  Returns what it booked [J].
+
+    Over the tick the device moves by dx = int v dt, and by Cauchy-Schwarz
+    (int v dt)^2 <= dt int v^2 dt, so its damping b >= b_t dissipated at least
+
+        int b v^2 dt >= b_t dx^2 / dt,
+
+    and with readings off by at most eps the true |dx| is at least |dx read| - 2 eps.  Counting
+    it lets PSPM hold a wall that is passive because of the hardware (Colgate's b > K T / 2).  It
+    is only as true as b_t: on a device with less damping than trusted the booking harvests
+    energy that was never dissipated, and the loop can be active by up to (b_t - b) dx^2 / dt a
+    tick.  (The range bound (5) does not count it: a driver that trusts damping harvests the held
+    dissipation, ``DMIN_EXACT``, or the samples bound.)
+    """
+    s = 0.0
+    for i in range(r.shape[0]):
+        d = abs(r[i] - r_prev[i]) - 2.0 * enc[i]
+        if d > 0.0:
+            s += bt[i] * d * d
+    s = s / dt
+    st.sc[S_HELD] += s
+    st.sc[S_ACC] += s
+    return s
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def book_budget(st, b):
     """The reading-error bound ``b`` [J] of a change of force (``sampled.force_change_bound``):
     booked against the held dissipation of the interval."""

@@ -255,11 +255,36 @@ def results(md, P, S, t):
     return {"table": log, "totals": totals}
 
 
+#: ``tdpa.kind``: the channel's observers of teleoperation (this module), or the port observer and
+#: controller of Ryu, Kwon & Hannaford on a servo-rate wall (``coupling.rkh``, mode wall)
+TDPA_KINDS = ("channel", "rkh")
+
+
+def check(cfg):
+    """``tdpa.kind`` against the mode (``rkh``: mode wall only; mode wall: ``rkh`` only); the
+    default kind left out of the resolved config, as it always was."""
+    from pspm.schema import ConfigError
+
+    kind = cfg["tdpa"]["kind"]
+    if cfg["mode"] == "wall" and kind != "rkh":
+        raise ConfigError(f"tdpa.kind: mode = 'wall' has no network for the channel's observers; set tdpa.kind = "
+                          f"'rkh' (the port observer and controller of Ryu, Kwon & Hannaford), got {kind!r}")
+    if cfg["mode"] != "wall" and kind == "rkh":
+        raise ConfigError(f"tdpa.kind: 'rkh' runs in mode = 'wall' only (the device port of a servo-rate wall), "
+                          f"got mode = {cfg['mode']!r}")
+    if kind == "channel":
+        del cfg["tdpa"]["kind"]
+
+
 DECLARED = (Method(
     "tdpa", "time-domain passivity: observers of the channel's energy, series variable dampers on the set-positions "
     "(Ryu, Artigas & Preusche 2010; reflection: Panzirsch et al. 2019)", "tdpa",
-    results=logged_results(sent_energy, results), table="tdpa", log="tdpa.csv",
+    results=logged_results(sent_energy, results), table="tdpa", log="tdpa.csv", check=check,
     specs={
+        "tdpa.kind": Spec("choice", "channel", "tdpa: 'channel' (the channel's observers and series dampers on the "
+                          "set-positions, teleoperation) or 'rkh' (mode wall: the passivity observer at the device "
+                          "port and a variable damper on the force in the same sample, Ryu, Kwon & Hannaford)",
+                          choices=TDPA_KINDS),
         "tdpa.reflection": Spec("bool", False, "tdpa: keep energy a port puts in for reflection at that port "
                                 "(Panzirsch et al. 2019) before transmitting the rest"),
         "tdpa.reserve": Spec("float", 0.03, "tdpa: size of the reflection reserve [J]", gt=0, hi=1.0e3),

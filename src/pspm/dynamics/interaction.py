@@ -24,7 +24,11 @@ from numba import njit
 #: push: an open-loop force ``force`` [N] (an impulsive push when the phase is short); minjerk:
 #: minimum-jerk transfer to ``target`` over the phase, peak speed 1.875 |target - start| / T.
 #: hold and minjerk add the tremor amp e(t) sin(2 pi freq (t - t0)) when freq > 0.
-PHASE_KINDS = {"hold": 0, "move": 1, "release": 2, "shake": 3, "push": 4, "minjerk": 5}
+#: chirp: start point + amp sin(2 pi phi(t)), its frequency phi'(t) swept linearly from ``freq`` at
+#: the phase's start to ``freq_end`` at its end (the Z-width excitation of a hand in contact); the
+#: compiled records carry freq_end in the phase's ``target`` slot (a chirp has no target).
+PHASE_KINDS = {"hold": 0, "move": 1, "release": 2, "shake": 3, "push": 4, "minjerk": 5, "chirp": 6}
+CHIRP = PHASE_KINDS["chirp"]
 RELEASE, PUSH = PHASE_KINDS["release"], PHASE_KINDS["push"]
 #: the tremor's envelope rises over this time at a phase's start and falls over it at its end
 #: (at most half the phase each) [s]
@@ -94,7 +98,8 @@ def _minjerk(t0, t1, t):
 def hand_reference(kind, t0, t1, start, target, amp, freq, t, xh, vh):
     """Hand position xh [m] and velocity vh [m/s] (filled, shape (n,)) at time t [s] inside a
     phase [t0, t1] [s] of ``kind`` (``PHASE_KINDS``) from ``start`` (n,) [m] to ``target`` (n,)
-    [m]; ``amp`` (n,) [m] and ``freq`` [Hz]: the shake's, or the tremor's (hold, minjerk)."""
+    [m]; ``amp`` (n,) [m] and ``freq`` [Hz]: the shake's, or the tremor's (hold, minjerk), or a
+    chirp's start frequency (its end frequency [Hz] in ``target[0]``)."""
     n = start.shape[0]
     if kind == 1:
         T = t1 - t0
@@ -109,6 +114,15 @@ def hand_reference(kind, t0, t1, start, target, amp, freq, t, xh, vh):
         for i in range(n):
             xh[i] = start[i] + amp[i] * np.sin(om * (t - t0))
             vh[i] = amp[i] * om * np.cos(om * (t - t0))
+    elif kind == 6:                        # chirp: phi(tau) = f0 tau + (f1 - f0) tau^2 / (2 T), tau in [0, T]
+        T = t1 - t0
+        tau = min(max(t - t0, 0.0), T) if T > 0.0 else 0.0
+        df = (target[0] - freq) / T if T > 0.0 else 0.0
+        ph = 2.0 * np.pi * (freq * tau + 0.5 * df * tau * tau)
+        om = 2.0 * np.pi * (freq + df * tau)
+        for i in range(n):
+            xh[i] = start[i] + amp[i] * np.sin(ph)
+            vh[i] = amp[i] * om * np.cos(ph)
     elif kind == 5:                        # minimum jerk: w = s^3 (10 - 15 s + 6 s^2)
         w, dw = _minjerk(t0, t1, t)
         for i in range(n):
@@ -218,7 +232,8 @@ def hand_over_tick(kind, t0, t1, start, target, amp, freq, t, dt, xh_sub, vh_sub
                 vh_sub[k, i] = amp[i] * om * c
             c, sn = c * cd - sn * sd, sn * cd + c * sd
         return
-    # the cases above marked to be done in full: -1 a move, -2 a hold, -7 a minjerk (with a tremor)
+    # the cases above marked to be done in full: -1 a move, -2 a hold, -7 a minjerk (with a tremor);
+    # a chirp (its phase is not a rotation by a fixed angle per substep) always
     kind = 1 if kind == -1 else -2 - kind if kind <= -2 else kind
     for k in range(nsub):
         hand_reference(kind, t0, t1, start, target, amp, freq, t + (k + 0.5) * dt, xh_sub[k], vh_sub[k])

@@ -6,10 +6,20 @@ sensor for the simulated devices: with q = 0 it reads the exact state; with q > 
 the position to the count and estimates the velocity as the backward difference of successive
 readings through a first-order low-pass filter (gain ``alpha`` per reading).  The controller
 and PSPM only ever see the readings; the run logs keep the truth beside them.
+
+``velocity_estimate`` replaces that estimate where a driver asks for another (mode wall's
+``master.velocity``): the sampled true velocity (an ideal tachometer), or the plain backward
+difference (x_k - x_(k-1)) / T of the readings, the estimate of Colgate's sampled-wall analysis.
 """
 import math
 
 from numba import njit
+
+
+#: the velocity estimates (``{side}.velocity``): the encoder's filtered backward difference (exact
+#: without an encoder: ``read_encoder``), the sampled true velocity, the plain backward difference
+VELOCITIES = {"filtered": 0, "exact": 1, "backward": 2}
+VEL_FILTERED, VEL_EXACT, VEL_BACKWARD = 0, 1, 2
 
 
 def velocity_alpha(cutoff, Ts):
@@ -47,3 +57,19 @@ def read_encoder(x, v, q, alpha, dt, first, r, vr):
         else:
             r[i] = x[i]
             vr[i] = v[i]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def velocity_estimate(kind, v, r, r_prev, dt, first, vr):
+    """Replace the velocity read ``vr`` (n,) [m/s] by the estimate ``kind`` (``VELOCITIES``).
+
+    ``VEL_FILTERED`` leaves ``read_encoder``'s; ``VEL_EXACT`` takes the true velocity ``v`` (n,)
+    [m/s] at the sample; ``VEL_BACKWARD`` (r - r_prev) / dt of the readings r, r_prev (n,) [m]
+    over dt [s] (0 at the ``first`` reading).
+    """
+    if kind == VEL_EXACT:
+        for i in range(vr.shape[0]):
+            vr[i] = v[i]
+    elif kind == VEL_BACKWARD:
+        for i in range(vr.shape[0]):
+            vr[i] = 0.0 if first else (r[i] - r_prev[i]) / dt

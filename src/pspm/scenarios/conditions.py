@@ -71,11 +71,66 @@ def damper_rate(side, n):
     return worst
 
 
+def wall_velocity(cfg):
+    """The velocity estimate of mode wall's damper for the bound (``analysis.zwidth``): 'exact' or
+    'backward' (the encoder's filtered estimate: 'exact' without an encoder, else taken as
+    'backward', which the low-pass filter makes approximate)."""
+    m = cfg["master"]
+    vel = m.get("velocity", "filtered")
+    if vel == "filtered":
+        return "backward" if any(q > 0 for q in np.atleast_1d(m["encoder"])) else "exact"
+    return vel
+
+
+def wall_violations(cfg):
+    """Mode wall's conditions (``pspm.sim.wall``) that ``cfg`` breaks.
+
+    The plain wall (``pd``, pspm.enabled false) is passive iff the device's damping b covers what
+    the held wall makes: K_w < ``analysis.zwidth.colgate_bound`` (b, B_w, T) (Colgate & Schenkel:
+    b > K_w T / 2 + |B_w| with the backward difference, b + B_w > K_w T / 2 with the exact
+    velocity).  PSPM keeps the wall's set-position passive for any K_w, giving way when its
+    reservoir is empty, but not a damper it does not modulate: |B_w| T < 2 M (the held damper does
+    not overshoot), and a negative B_w only where the trusted damping b_t covers it (B_w + b_t >= 0).
+    """
+    from pspm.analysis.zwidth import colgate_bound
+
+    T = 1.0 / float(cfg["servo_rate"])
+    m, w = cfg["master"], cfg["wall"]
+    b = float(np.atleast_1d(m["friction"])[0])
+    bt = float(np.atleast_1d(m.get("friction_trusted", 0.0))[0])
+    M = float(np.atleast_1d(m["mass"])[0])
+    K, B = float(w["K"]), float(w["B"])
+    rate = cfg["servo_rate"]
+    out = []
+    if cfg["pspm"]["enabled"]:
+        if abs(B) * T >= 2.0 * M:
+            out.append(Violation("wall.B", (
+                f"wall.B: the held damper overshoots at servo_rate = {rate:g} Hz: |B_w| T must be < 2 M (the device's "
+                f"mass M = {M:.4g} kg), i.e. |B_w| < {2.0 * M / T:.4g} N s/m, got B_w = {B:g}"), "damper-overshoot"))
+        if B + bt < 0.0:
+            out.append(Violation("wall.B", (
+                f"wall.B: a negative wall damping acts beside the set-position PSPM modulates: B_w must be >= "
+                f"-master.friction_trusted = {-bt:.4g} N s/m, got B_w = {B:g}"), "negative-damping"))
+        return out
+    vel = wall_velocity(cfg)
+    Kmax = colgate_bound(b, B, T, vel)
+    if K >= Kmax:
+        rule = "2 (b - |B_w|) / T" if vel == "backward" else "2 (b + B_w) / T"
+        out.append(Violation("wall.K", (
+            f"wall.K: the plain wall makes energy at servo_rate = {rate:g} Hz (Colgate & Schenkel, {vel} velocity): "
+            f"K_w must be < {rule} = {Kmax:.6g} N/m (master.friction b = {b:g} N s/m, wall.B = {B:g}), "
+            f"got K_w = {K:g}"), "colgate"))
+    return out
+
+
 def held_violations(cfg):
     """The conditions above that ``cfg`` (a resolved config) breaks, as ``Violation`` s (empty: none).
 
     Checked where PSPM keeps the side passive (``pspm.enabled``): both robots in teleoperation,
-    the device in haptic mode (the virtual proxy (7) is passive for any step)."""
+    the device in haptic mode (the virtual proxy (7) is passive for any step); mode wall:
+    ``wall_violations`` (the plain wall's too)."""
+    if cfg["mode"] == "wall":
+        return wall_violations(cfg)
     if not cfg["pspm"]["enabled"]:
         return []
     n = int(cfg["dof"])

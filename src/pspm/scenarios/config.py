@@ -17,6 +17,7 @@ import numpy as np
 from pspm.coupling import HAPTIC_METHODS, METHOD_TABLES, METHODS  # noqa: F401 (re-exported)
 from pspm.dynamics.interaction import PHASE_KINDS, tremor_frequencies
 from pspm.dynamics.robots import MODELS
+from pspm.dynamics.sensor import VELOCITIES
 from pspm.network.channel import DELAYS, LOSS_MODELS, read_trace
 from pspm.network.recorded import read_recorded
 from pspm.scenarios.conditions import held_violations
@@ -24,7 +25,9 @@ from pspm.schema import ConfigError, Spec  # noqa: F401 (ConfigError, Spec: part
 
 DMIN_MODES = ("range", "samples")
 SAMPLING_MODES = ("held", "continuous")
-MODES = ("teleop", "haptic")
+MODES = ("teleop", "haptic", "wall")
+#: the methods a wall-mode run can use (``tdpa`` with ``tdpa.kind = "rkh"``)
+WALL_METHODS = ("pspm", "pd", "tdpa")
 #: who moves the master's hand: the script (operator.phases) or the pointer on the live dashboard
 OPERATOR_MODES = ("script", "mouse")
 VE_T_KINDS = ("uniform", "trace", "measured")
@@ -60,6 +63,14 @@ def _side(name):
                                 "[m] (arm: [rad]); 0 reads the exact state", lo=0),
         f"{name}.velocity_cutoff": Spec("float", 20.0, "with an encoder: cutoff of the low-pass filter of the "
                                         "velocity estimated from the readings [Hz]", gt=0),
+        f"{name}.velocity": Spec("choice", "filtered", "mode wall: the controller's velocity estimate: 'filtered' "
+                                 "(the encoder's low-pass filtered backward difference, the exact velocity without "
+                                 "an encoder), 'exact' (the sampled true velocity) or 'backward' ((x_k - x_(k-1)) / "
+                                 "T of the readings, as in Colgate's analysis)", choices=tuple(VELOCITIES)),
+        f"{name}.friction_trusted": Spec("axes", 0.0, "mode wall: a lower bound b_t of the device's own viscous "
+                                         "damping that the held control's booking may count as dissipation, "
+                                         "b_t |dx|^2 / T a tick [N s/m] (0: none; at most the modelled friction)",
+                                         lo=0),
         f"{name}.wall.enabled": Spec("bool", False, "rigid wall on this side"),
         f"{name}.wall.axis": Spec("int", 0, "coordinate the wall acts on", lo=0),
         f"{name}.wall.side": Spec("int", 1, "+1: wall blocks x > position; -1: blocks x < position",
@@ -81,6 +92,13 @@ SCHEMA = {
     "seed": Spec("int", 0, "seed of the network's randomness", lo=0),
     **_side("master"),
     **_side("slave"),
+    "wall.K": Spec("float", 2000.0, "mode wall: stiffness K_w of the virtual wall computed in the device's servo "
+                   "loop [N/m]", gt=0, hi=1.0e9),
+    "wall.B": Spec("float", 0.0, "mode wall: damping B_w of the virtual wall [N s/m] (0 and negative allowed)",
+                   lo=-1.0e6, hi=1.0e6),
+    "wall.x": Spec("float", 0.0, "mode wall: the wall's position x_w [m]"),
+    "wall.side": Spec("int", 1, "mode wall: +1 blocks x > wall.x (in contact while the reading x > x_w), -1 "
+                      "blocks x < wall.x (as master.wall.side)", choices=(1, -1)),
     "operator.K": Spec("axes", 500.0, "operator hand stiffness per axis [N/m]", lo=0),
     "operator.B": Spec("axes", 10.0, "operator hand damping per axis [N s/m]", lo=0),
     "operator.mode": Spec("choice", "script", "the hand's reference: 'script' (operator.phases) or 'mouse' (the "
@@ -162,7 +180,7 @@ for _m in METHODS.values():
 #: keys whose default depends on other keys (filled in by ``validate``)
 DERIVED = frozenset({"device.watchdog", "ve.axes"})
 
-PHASE_KEYS = {"until", "kind", "target", "amp", "freq", "force"}
+PHASE_KEYS = {"until", "kind", "target", "amp", "freq", "force", "freq_end"}
 
 
 def _set(cfg, key, value):
@@ -299,6 +317,10 @@ def _check_phases(key, v, dof):
             raise ConfigError(f"{where}: a '{kind}' phase needs 'target' [m]")
         if kind == "shake" and ("amp" not in p or "freq" not in p):
             raise ConfigError(f"{where}: a 'shake' phase needs 'amp' [m] and 'freq' [Hz]")
+        if kind == "chirp" and ("amp" not in p or "freq" not in p or "freq_end" not in p):
+            raise ConfigError(f"{where}: a 'chirp' phase needs 'amp' [m], 'freq' and 'freq_end' [Hz]")
+        if "freq_end" in p and kind != "chirp":
+            raise ConfigError(f"{where}.freq_end: only for a 'chirp' phase, got kind {kind!r}")
         if "target" in p:
             q["target"] = _check(f"{where}.target", Spec("axes", 0, ""), p["target"], dof)
         if "amp" in p:
@@ -309,6 +331,8 @@ def _check_phases(key, v, dof):
             q["force"] = _check(f"{where}.force", Spec("axes", 0, ""), p["force"], dof)
         if "freq" in p:
             q["freq"] = _check(f"{where}.freq", Spec("float", 0, "", lo=0), p["freq"], dof)
+        if "freq_end" in p:
+            q["freq_end"] = _check(f"{where}.freq_end", Spec("float", 0, "", lo=0), p["freq_end"], dof)
         if kind in TREMOR_KINDS:        # amp and freq are a tremor's
             if any(abs(a) > TREMOR_AMP_MAX for a in _as_list(q.get("amp", 0.0))):
                 raise ConfigError(f"{where}.amp: a tremor ({kind}) is sub-millimetre: each |amp| must be <= "
@@ -363,6 +387,7 @@ def validate(raw, base_dir=None, method=None):
             del s["link_mass"], s["link_length"]
         if s["wall"]["axis"] >= dof:
             raise ConfigError(f"{side}.wall.axis: must be < dof = {dof}, got {s['wall']['axis']}")
+    _wall_mode(out, method)
     if out["mode"] == "haptic":
         if out["pspm"]["iir"]:
             raise ConfigError("pspm.iir: not available with mode = 'haptic' (the VE sends one packet per update "
@@ -401,7 +426,7 @@ def validate(raw, base_dir=None, method=None):
                               f"network.gilbert.loss_good, loss_bad), got {net['loss']:g}")
     else:       # Bernoulli loss, the default: the resolved config as it always was
         del net["loss_model"], net["gilbert"]
-    if method in (None, "pspm"):
+    if method in (None, "pspm") or (out["mode"] == "wall" and method == "pd"):
         bad = held_violations(out)
         if bad and not out["pspm"]["allow_active"]:
             raise ConfigError(f"{bad[0].message}; lower it, raise servo_rate, or set pspm.allow_active = true "
@@ -411,6 +436,9 @@ def validate(raw, base_dir=None, method=None):
     for table, owner in METHOD_TABLES.items():
         if owner != method:
             del out[table]
+    if method is not None and out["mode"] == "wall" and method not in WALL_METHODS:
+        raise ConfigError(f"mode: 'wall' runs with the methods {', '.join(WALL_METHODS)} (tdpa.kind = 'rkh') only "
+                          f"(no network, no side 2), got method {method!r}")
     if method is not None and out["mode"] == "haptic" and method not in HAPTIC_METHODS:
         raise ConfigError(f"mode: 'haptic' runs with the methods {', '.join(HAPTIC_METHODS)} only (the virtual "
                           f"proxy of Sec. IV is PSPM's), got method {method!r}")
@@ -436,6 +464,43 @@ def validate(raw, base_dir=None, method=None):
         if out["slave"]["wall"]["enabled"]:
             raise ConfigError("slave.wall.enabled: must be false with ve.engine = 'mujoco' (walls are the scene's)")
     return out
+
+
+def _wall_mode(out, method):
+    """Mode wall's checks (the device against a virtual wall in its own servo loop, ``pspm.sim.wall``),
+    and elsewhere the resolved config as it always was (the wall table and the default velocity
+    estimate and trusted damping dropped), in place."""
+    sides = ("master", "slave")
+    if out["mode"] != "wall":
+        for s in sides:
+            if out[s]["velocity"] != "filtered":
+                raise ConfigError(f"{s}.velocity: {out[s]['velocity']!r} needs mode = 'wall' (the teleoperation and "
+                                  f"haptic loops read the encoder's filtered estimate)")
+            if any(b > 0 for b in _as_list(out[s]["friction_trusted"])):
+                raise ConfigError(f"{s}.friction_trusted: needs mode = 'wall' (elsewhere the held booking counts "
+                                  f"no device damping)")
+            del out[s]["velocity"], out[s]["friction_trusted"]
+        del out["wall"]
+        return
+    if out["dof"] != 1:
+        raise ConfigError(f"dof: mode = 'wall' renders a 1-DOF wall, got dof = {out['dof']}")
+    m = out["master"]
+    if m["model"] != "point":
+        raise ConfigError(f"master.model: mode = 'wall' needs the point-mass device, got {m['model']!r}")
+    if m["wall"]["enabled"]:
+        raise ConfigError("master.wall.enabled: must be false with mode = 'wall' (the wall is the servo loop's, "
+                          "wall.K, wall.B, wall.x)")
+    if out["pspm"]["iir"]:
+        raise ConfigError("pspm.iir: not available with mode = 'wall' (no network: the wall is a set-position every "
+                          "tick); set pspm.iir = false")
+    if out["operator"]["mode"] != "script":
+        raise ConfigError("operator.mode: mode = 'wall' plays operator.phases ('script')")
+    b, bt = _as_list(m["friction"])[0], _as_list(m["friction_trusted"])[0]
+    if bt > b:
+        raise ConfigError(f"master.friction_trusted: must be <= master.friction = {b:g} N s/m (the device's modelled "
+                          f"damping; trusting more than it has is not passive), got {bt:g}")
+    if any(b > 0 for b in _as_list(out["slave"]["friction_trusted"])) or out["slave"]["velocity"] != "filtered":
+        raise ConfigError("slave.velocity, slave.friction_trusted: mode = 'wall' has no side 2 (set master.*)")
 
 
 def _mjcf_file(f, base_dir):

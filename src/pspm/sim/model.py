@@ -9,7 +9,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from pspm.dynamics.interaction import PHASE_KINDS
+from pspm.dynamics.interaction import CHIRP, PHASE_KINDS
 from pspm.dynamics.robots import MODELS, arm_params
 from pspm.dynamics.sensor import velocity_alpha
 from pspm.network.channel import GilbertElliott, load_delay_spec, make_schedule, read_trace
@@ -67,6 +67,8 @@ def phase_arrays(op, n):
         amp[i] = axes(p.get("amp", 0.0), n)
         force[i] = axes(p.get("force", 0.0), n)
         freq[i] = p.get("freq", 0.0)
+        if kind[i] == CHIRP:          # a chirp has no target: its slot carries freq_end [Hz]
+            target[i] = p["freq_end"]
     # the last phase lasts to the end of the run (a move there ends at its target at `until`)
     return t1, kind, target, amp, freq, force
 

@@ -45,7 +45,7 @@ def compiles_due(items):
     its driver's to tell."""
     seen, n = set(), 0
     for cfg, method in items:
-        if cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco":
+        if (cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco") or cfg["mode"] == "wall":
             continue
         (md, ch, P), _ = prepare(cfg, method)
         key = (type(md), type(P))
@@ -67,6 +67,10 @@ def simulate(cfg, method=None):
             raise ConfigError(f"ve.engine: 'mujoco' runs with the methods {', '.join(HAPTIC_METHODS)} only "
                               f"(pspm.sim.mujoco_ve), got method {method_of(cfg, method)!r}")
         return simulate_mujoco(cfg)
+    if cfg["mode"] == "wall":                  # the device against its servo loop's wall: its own driver
+        from pspm.sim.wall import simulate as simulate_wall
+
+        return simulate_wall(cfg, method)
     name = method_of(cfg, method)
     args, sch = prepare(cfg, name)
     md = args[0]
@@ -142,6 +146,9 @@ def measure(cfg, method=None):
     if cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco":
         raise ConfigError("ve.engine: 'mujoco' runs with logs only (pspm.sim.simulate); measure() folds the "
                           "compiled loop's runs")
+    if cfg["mode"] == "wall":
+        raise ConfigError("mode: 'wall' runs with logs only (pspm.sim.simulate, then analysis.compute_metrics); "
+                          "measure() folds the teleoperation and haptic loops' runs")
     name = method_of(cfg, method)
     (md, ch, P), sch = prepare(cfg, name)
     from pspm.sim.online import accumulators

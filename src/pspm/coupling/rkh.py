@@ -1,0 +1,38 @@
+"""The time-domain passivity observer and controller of Ryu, Kwon & Hannaford at a haptic port.
+
+Hannaford & Ryu (2002), Ryu, Kwon & Hannaford (2004): the passivity observer (PO) sums the
+energy that flowed into the virtual environment through the device port,
+
+    E_obs(n) = T sum_{k <= n} f(k) v(k),        f = -tau the force the device puts on the VE,
+
+and in the same sample, when E_obs(n) would be negative (the VE gave more than it took), the
+passivity controller (PC) adds a variable damper to the force, alpha(n) = -E_obs(n) / (T v(n)^2),
+which takes exactly the deficit back: E_obs(n) = 0.  So E_obs >= 0 at every sample, unlike
+``coupling.tdpa`` (the channel's observers of teleoperation, which book the held leak a tick
+late).  v is the controller's velocity estimate; at v = 0 no energy flows and nothing is done.
+
+In pspm it runs on the servo-rate wall (``pspm.sim.wall``, ``tdpa.kind = "rkh"``): the plain wall's
+force, then the PC.  With a saturated actuator the damper may be clipped: the observer books the
+force applied, and can then be negative (a margin, never hidden).  Pure, no state of its own:
+the driver holds E_obs.  Units: [N], [m/s], [s], [J].  May import: numpy, numba.
+"""
+from numba import njit
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def rkh_force(dsc, j, tau, v, T):
+    """The PC of one sample: add the damper -alpha v to ``tau`` (n,) [N] (the force on the device,
+    in place) if the observed energy ``dsc[j]`` [J] plus this sample's f.v T would be negative;
+    ``v`` (n,) [m/s] the velocity estimate, T [s] the sample period.  Returns alpha [N s/m] >= 0
+    (0: the PC did not act).  The driver then books the applied force into ``dsc[j]``."""
+    e = dsc[j]
+    v2 = 0.0
+    for i in range(tau.shape[0]):
+        e -= tau[i] * v[i] * T
+        v2 += v[i] * v[i]
+    if e >= 0.0 or v2 == 0.0:
+        return 0.0
+    alpha = -e / (T * v2)
+    for i in range(tau.shape[0]):
+        tau[i] -= alpha * v[i]
+    return alpha
