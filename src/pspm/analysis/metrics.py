@@ -204,6 +204,25 @@ def round_off(res, V, W):
     return 1e-12 + 1e-9 * (float(np.max(np.abs(V))) + float(np.max(np.abs(W))) + paid) + reading_error(res)
 
 
+def velocity_memory(res):
+    """Mode wall with the backward-difference velocity: what the wall's damper may still take
+    from before a window, per servo row [J]: 1/2 |B_w| T vr^2 at a row in contact, else 0.
+
+    The damper's sample over tick k is (B_w / T) dx_(k-1) dx_k with dx = the readings' steps, and
+    (B_w / T) dx_(k-1) dx_k >= -(|B_w| / 2T) (dx_(k-1)^2 + dx_k^2): Colgate & Schenkel's b > K T / 2
+    + |B_w| covers every tick's half in the window, and the half of the tick before it, 1/2 |B_w|
+    T vr(t1)^2 (the estimate's memory), is credited at the window's start like a side's pending
+    harvest.  0 with any other estimate (exact: no memory)."""
+    cfg = res.config
+    N = len(res.t)
+    if cfg["master"].get("velocity") != "backward" or float(cfg["wall"]["B"]) == 0.0:
+        return np.zeros(N)
+    w = cfg["wall"]
+    vr = res.servo["vr"][0][:, 0]
+    contact = float(w["side"]) * (res.servo["xr"][0][:, 0] - float(w["x"])) > 0
+    return np.where(contact, 0.5 * abs(float(w["B"])) / float(cfg["servo_rate"]) * vr * vr, 0.0)
+
+
 def windowed_passivity(res, V=None, W=None):
     """Passivity over every window [t1, t2]: the pair's and each side's margin [J] (minus the
     largest energy made over a window, ``windowed_excess``; 0 up to round-off: passive), the
@@ -212,6 +231,8 @@ def windowed_passivity(res, V=None, W=None):
         V, W = passivity_series(res)
     sides = (0,) if res.ve is not None else (0, 1)
     credit = {s: pending_credit(res, s) for s in sides}
+    if res.config["mode"] == "wall":
+        credit[0] = credit[0] + velocity_memory(res)
     pair = sum(credit.values()) + (ve_pending(res) if res.ve is not None else 0.0)
     ex, i1, i2 = windowed_excess(V - W, pair)
     out = {"passivity_margin_windowed": -ex, "passivity_window": [float(res.t[i1]), float(res.t[i2])],

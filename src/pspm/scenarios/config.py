@@ -401,7 +401,7 @@ def validate(raw, base_dir=None, method=None):
                           f"got {net['delay']['max']:g}")
     Ts = 1.0 / out["servo_rate"]
     ratio = net["period"] / Ts
-    if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+    if (abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1) and out["mode"] != "wall":     # wall: no network
         raise ConfigError(f"network.period: must be a whole number of servo periods ({Ts:g} s), "
                           f"got {net['period']:g}")
     if net["delay"]["kind"] == "trace":
