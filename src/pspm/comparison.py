@@ -67,6 +67,10 @@ def resolve_methods(scenario, methods, overrides=(), seed=None):
     for m in methods:
         ov = [item for item in overrides if owner.get(id(item), m) == m]
         cfg = resolve(scenario, [*ov, *METHODS[m].overrides], seed=seed, method=m)
+        if cfg["mode"] == "wall":
+            raise ConfigError(f"mode: pspm compare runs teleoperation scenarios (mode = 'teleop'), got 'wall' for "
+                              f"method {m!r}; a wall runs with pspm run (pd, or pspm with pspm.enabled = true) and "
+                              f"pspm.simulate(cfg, method='tdpa') with tdpa.kind = 'rkh'")
         if cfg["mode"] != "teleop":
             raise ConfigError(f"mode: pspm compare runs teleoperation scenarios (mode = 'teleop'), got "
                               f"{cfg['mode']!r}; haptic mode is PSPM's (pspm run)")

@@ -9,7 +9,17 @@ and in the same sample, when E_obs(n) would be negative (the VE gave more than i
 passivity controller (PC) adds a variable damper to the force, alpha(n) = -E_obs(n) / (T v(n)^2),
 which takes exactly the deficit back: E_obs(n) = 0.  So E_obs >= 0 at every sample, unlike
 ``coupling.tdpa`` (the channel's observers of teleoperation, which book the held leak a tick
-late).  v is the controller's velocity estimate; at v = 0 no energy flows and nothing is done.
+late).  v(n) is the controller's velocity estimate; at v = 0 nothing flows and nothing is done.
+
+A zero-order hold: the force f(k) acts over the whole sample after t_k, so the samples done are
+booked with what the held force really exchanged, f(k) (x(k+1) - x(k)) from the readings
+(``rkh_observe``; the port's mean velocity over the sample), and only the current sample n, whose
+motion is still to come, with RKH's f(n) v(n) T.  (Booking every sample with f(k) v(k) T at the
+sample's own velocity, the textbook form, does not see the held spring's release 1/2 K dx^2 a
+tick at all: with the backward difference it reads a stiff sampled wall as dissipative, with the
+exact velocity as lossless, and the PC never acts; measured in docs/pspm.md.)  E_obs(n) >= 0 at
+every sample; the samples-done part alone (``E_port``) dips below 0 by what the current sample's
+f v T mispredicted, which the next sample's PC takes back.
 
 In pspm it runs on the servo-rate wall (``pspm.sim.wall``, ``tdpa.kind = "rkh"``): the plain wall's
 force, then the PC.  With a saturated actuator the damper may be clipped: the observer books the
@@ -20,11 +30,20 @@ from numba import njit
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def rkh_observe(dsc, j, u_prev, r_prev, r):
+    """The PO: book into ``dsc[j]`` [J] the energy the force ``u_prev`` (n,) [N] held over the
+    sample just ended put into the VE, -u_prev . (r - r_prev), the readings r_prev -> r (n,) [m]
+    (f v T with v the port's mean velocity over the sample)."""
+    for i in range(r.shape[0]):
+        dsc[j] -= u_prev[i] * (r[i] - r_prev[i])
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def rkh_force(dsc, j, tau, v, T):
     """The PC of one sample: add the damper -alpha v to ``tau`` (n,) [N] (the force on the device,
     in place) if the observed energy ``dsc[j]`` [J] plus this sample's f.v T would be negative;
     ``v`` (n,) [m/s] the velocity estimate, T [s] the sample period.  Returns alpha [N s/m] >= 0
-    (0: the PC did not act).  The driver then books the applied force into ``dsc[j]``."""
+    (0: the PC did not act)."""
     e = dsc[j]
     v2 = 0.0
     for i in range(tau.shape[0]):

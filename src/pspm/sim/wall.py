@@ -36,7 +36,7 @@ from numba import njit
 from pspm.core import side
 from pspm.core.sampled import SAMPLINGS, force_change_bound
 from pspm.coupling.registry import MethodResults, no_events
-from pspm.coupling.rkh import rkh_force
+from pspm.coupling.rkh import rkh_force, rkh_observe
 from pspm.dynamics.interaction import PUSH, RELEASE, hand_over_tick, hand_reference, operator_force, phase_advance
 from pspm.dynamics.plant import plant_tick
 from pspm.dynamics.robots import kinetic_energy
@@ -50,8 +50,8 @@ N_D = 3
 I_PH, I_GRASP, I_SAT, I_PC = range(4)
 N_I = 4
 # the device's vectors (rows of an (N_V, n) array)
-V_R, V_VR, V_RPREV, V_TAU, V_U, V_PUSH, V_START, V_XH, V_VH, V_Y = range(10)
-N_V = 10
+V_R, V_VR, V_RPREV, V_TAU, V_U, V_PUSH, V_START, V_XH, V_VH, V_Y, V_RP2 = range(11)
+N_V = 11
 
 #: The wall run's parameters.  n_ticks, nsub : int; Ts [s]; model : int and mp (1, >= 8) the
 #: device (a point mass); fric (1, n) its viscous friction [N s/m]; flim [N]; enc (n,) [m];
@@ -64,11 +64,12 @@ WallModel = namedtuple("WallModel", [
     "ph_kind", "ph_target", "ph_amp", "ph_freq", "ph_force", "x_w", "s_w", "bt", "has_bt", "rkh", "side"])
 #: The wall run's state and logs (mutated in place by ``wall_ticks``): x, v, tau_app (1, n);
 #: vec (N_V, n), dsc (N_D,), si (N_I,); side the controller's ``SideState``; scratch; per tick
-#: the logs sx .. svr (N, n), sE, ske, sW, sEo (RKH's observed energy), sal (its damping), sbt
-#: (the trusted damping booked) (N,).
+#: the logs sx .. svr (N, n), sE, ske, sW, sEo (RKH's observed energy E_obs(n): the samples
+#: done and this sample's f v T), sEp (the samples done only: what the held force exchanged, from
+#: the readings), sal (the PC's damping), sbt (the trusted damping booked) (N,).
 WallData = namedtuple("WallData", [
     "x", "v", "tau_app", "vec", "dsc", "si", "side", "xh_sub", "vh_sub", "memo", "scratch_n", "Msc",
-    "sx", "sv", "sf", "stau", "sy", "syb", "sxr", "svr", "sE", "ske", "sW", "sEo", "sal", "sbt"])
+    "sx", "sv", "sf", "stau", "sy", "syb", "sxr", "svr", "sE", "ske", "sW", "sEo", "sEp", "sal", "sbt"])
 
 
 @njit(cache=True, error_model="numpy")
@@ -83,7 +84,7 @@ def wall_ticks(P, D, log):
     p, st = P.side, D.side
     r, vr, r_prev = vec[V_R], vec[V_VR], vec[V_RPREV]
     tau, u, push, y = vec[V_TAU], vec[V_U], vec[V_PUSH], vec[V_Y]
-    start, xh, vh = vec[V_START], vec[V_XH], vec[V_VH]
+    start, xh, vh, r_prev_rkh = vec[V_START], vec[V_XH], vec[V_VH], vec[V_RP2]
     ybar = st.vec[side.V_YBAR]
     F0, Cd, vm, xb, vb = D.scratch_n[0], D.scratch_n[1], D.scratch_n[2], D.scratch_n[3], D.scratch_n[4]
     x, v, tau_app = D.x, D.v, D.tau_app
@@ -108,6 +109,7 @@ def wall_ticks(P, D, log):
         if side.event_due(p, st, it, True):
             side.run_event(p, st, t, r, log)
         for i in range(n):
+            r_prev_rkh[i] = r_prev[i]
             r_prev[i] = r[i]
         # -- the wall's force, held over the tick: (2) at the modulated ybar in contact, 0 outside
         side.control(p, st, r, vr, tau)
@@ -116,6 +118,8 @@ def wall_ticks(P, D, log):
                 tau[i] = 0.0
         al = 0.0
         if P.rkh:
+            if it > 0:
+                rkh_observe(dsc, D_EOBS, tau_app[0], r_prev_rkh, r)
             al = rkh_force(dsc, D_EOBS, tau, vr, Ts)
             if al > 0.0:
                 si[I_PC] += 1
@@ -129,9 +133,11 @@ def wall_ticks(P, D, log):
             u[i] = ti
         if it > 0 and p.has_enc:
             side.book_budget(st, force_change_bound(u, tau_app[0], P.enc))
-        if P.rkh:                             # the observer books the force applied
+        eo = 0.0
+        if P.rkh:                             # RKH's E_obs(n): the samples done and this one's f v T
+            eo = dsc[D_EOBS]
             for i in range(n):
-                dsc[D_EOBS] -= u[i] * vr[i] * Ts
+                eo -= u[i] * vr[i] * Ts
         for i in range(n):
             tau_app[0, i] = u[i]
         if clipped:
@@ -159,7 +165,7 @@ def wall_ticks(P, D, log):
                 D.sy[it, i] = y[i]; D.syb[it, i] = ybar[i]; D.sxr[it, i] = r[i]; D.svr[it, i] = vr[i]
             D.sE[it] = st.sc[side.S_E]; D.sW[it] = dsc[D_W]
             D.ske[it] = kinetic_energy(P.model, P.mp[0], x[0], v[0], D.Msc)
-            D.sEo[it] = dsc[D_EOBS]; D.sal[it] = al; D.sbt[it] = bt
+            D.sEo[it] = eo; D.sEp[it] = dsc[D_EOBS]; D.sal[it] = al; D.sbt[it] = bt
         # -- the plant over the tick, the force held (zero-order hold); its friction's dissipation
         # b int v^2 dt is the event log's D (what b_t may at most claim)
         w, diss = plant_tick(0, P.model, P.mp, P.fric, P.fric, x, v, tau_app, grasp, P.Kh, P.Bh, D.xh_sub,
@@ -217,7 +223,7 @@ def build(cfg, method=None):
         x=x0[None, :].copy(), v=z(1, n), tau_app=z(1, n), vec=vec, dsc=z(N_D), si=np.zeros(N_I, np.int64),
         side=side.new_state(sp, x0, N), xh_sub=z(P.nsub, n), vh_sub=z(P.nsub, n), memo=np.full(6, np.nan),
         scratch_n=z(5, n), Msc=z(n, n), sx=z(N, n), sv=z(N, n), sf=z(N, n), stau=z(N, n), sy=z(N, n),
-        syb=z(N, n), sxr=z(N, n), svr=z(N, n), sE=z(N), ske=z(N), sW=z(N), sEo=z(N), sal=z(N), sbt=z(N))
+        syb=z(N, n), sxr=z(N, n), svr=z(N, n), sE=z(N), ske=z(N), sW=z(N), sEo=z(N), sEp=z(N), sal=z(N), sbt=z(N))
     return P, D
 
 
@@ -248,8 +254,9 @@ def simulate(cfg, method=None):
         events = [no_events(n), no_events(n)]
         eo = D.sEo
         deficit = float(max(0.0, -eo.min()))
-        mlog = {"table": {"t": t, "E_obs": eo.copy(), "alpha": D.sal.copy()},
+        mlog = {"table": {"t": t, "E_obs": eo.copy(), "E_port": D.sEp.copy(), "alpha": D.sal.copy()},
                 "totals": {"E_obs_min": [float(eo.min()), 0.0], "E_obs_final": [float(eo[-1]), 0.0],
+                           "E_port_min": [float(D.sEp.min()), 0.0],
                            "pc_ticks": [int(D.si[I_PC]), 0], "debt_max": [deficit, 0.0],
                            "debt_final": [float(max(0.0, -eo[-1])), 0.0]}}
     else:
