@@ -17,35 +17,10 @@ is B v_k dx_k = B v^2 T + O(T^2), so to first order in T the condition is
 
     b + B > K T / 2          (exact velocity; for B = 0: K < 2 b / T exactly as above).
 
-Units: b, B [N s/m], T [s], K [N/m].  May import: nothing of pspm.
+Units: b, B [N s/m], T [s], K [N/m].  The function lives with the sampled-data accounting
+(``pspm.core.sampled``) so that the config's checks (``scenarios.conditions``, a lower layer) use
+the same one.  May import: pspm.core.
 """
+from pspm.core.sampled import colgate_bound
 
-
-def colgate_bound(b, B, T, velocity="backward"):
-    """The largest wall stiffness K_max [N/m] that stays passive (K < K_max) on a device of damping b.
-
-    Parameters
-    ----------
-    b : float
-        The device's viscous damping [N s/m] (>= 0).
-    B : float
-        The wall's damping [N s/m] (any sign).
-    T : float
-        The servo period [s] (> 0).
-    velocity : {"backward", "exact"}
-        The velocity estimate of the wall's damper: the backward difference of the readings
-        (Colgate & Schenkel's bound, K_max = 2 (b - |B|) / T) or the exact sampled velocity (to
-        first order in T, K_max = 2 (b + B) / T).
-
-    Returns
-    -------
-    float
-        K_max [N/m]; <= 0 when no stiffness is passive.
-    """
-    if T <= 0:
-        raise ValueError(f"T: must be > 0, got {T!r}")
-    if velocity == "backward":
-        return 2.0 * (b - abs(B)) / T
-    if velocity == "exact":
-        return 2.0 * (b + B) / T
-    raise ValueError(f"velocity: must be 'backward' or 'exact', got {velocity!r}")
+__all__ = ["colgate_bound"]

@@ -162,3 +162,34 @@ def charge_due(sampling, H, debt):
     if debt > 0.0:
         return True
     return sampling == SAMPLING_HELD and H < 0.0
+
+
+def colgate_bound(b, B, T, velocity="backward"):
+    """The largest wall stiffness K_max [N/m] that stays passive (K < K_max) on a device of damping b
+    (Colgate & Schenkel 1997; derivation: ``pspm.analysis.zwidth``).
+
+    Parameters
+    ----------
+    b : float
+        The device's viscous damping [N s/m] (>= 0).
+    B : float
+        The wall's damping [N s/m] (any sign).
+    T : float
+        The servo period [s] (> 0).
+    velocity : {"backward", "exact"}
+        The velocity estimate of the wall's damper: the backward difference of the readings
+        (Colgate & Schenkel's bound, K_max = 2 (b - |B|) / T) or the exact sampled velocity (to
+        first order in T, K_max = 2 (b + B) / T).
+
+    Returns
+    -------
+    float
+        K_max [N/m]; <= 0 when no stiffness is passive.
+    """
+    if T <= 0:
+        raise ValueError(f"T: must be > 0, got {T!r}")
+    if velocity == "backward":
+        return 2.0 * (b - abs(B)) / T
+    if velocity == "exact":
+        return 2.0 * (b + B) / T
+    raise ValueError(f"velocity: must be 'backward' or 'exact', got {velocity!r}")

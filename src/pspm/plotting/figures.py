@@ -41,7 +41,9 @@ def plot_positions(res, ax=None):
                 ax.step(e["t"], scale * e["ybar"][:, j], c + "--", where="post", lw=0.8,
                         label=rf"$\bar y_{{{s + 1}}}$" if j == 0 else None)
     w = res.config["slave"]["wall"]
-    if w["enabled"]:
+    if res.config["mode"] == "wall":          # the servo loop's wall, on the device
+        ax.axhline(scale * res.config["wall"]["x"], color="k", lw=0.8, ls=":", label="wall")
+    elif w["enabled"]:
         ax.axhline(scale * w["position"], color="k", lw=0.8, ls=":", label="wall")
     ax.set_ylabel(f"position [{_unit(res, 'master')}]")
     ax.legend(loc="upper right", fontsize=7, ncol=4)

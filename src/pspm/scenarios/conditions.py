@@ -29,12 +29,13 @@ operator's hand can make a config active that passes them, which the windowed ma
 then shows.
 
 Units: K [N/m] (arm [N m/rad]), B [N s/m] ([N m s/rad]), M [kg] ([kg m^2]), T [s].
-May import: numpy, pspm.dynamics.
+May import: numpy, pspm.core, pspm.dynamics.
 """
 from collections import namedtuple
 
 import numpy as np
 
+from pspm.core.sampled import colgate_bound
 from pspm.dynamics.robots import arm_params, mass_matrix_np
 
 #: One condition a config breaks: ``key`` (the config key to change), ``message`` (one line: the
@@ -92,8 +93,6 @@ def wall_violations(cfg):
     reservoir is empty, but not a damper it does not modulate: |B_w| T < 2 M (the held damper does
     not overshoot), and a negative B_w only where the trusted damping b_t covers it (B_w + b_t >= 0).
     """
-    from pspm.analysis.zwidth import colgate_bound
-
     T = 1.0 / float(cfg["servo_rate"])
     m, w = cfg["master"], cfg["wall"]
     b = float(np.atleast_1d(m["friction"])[0])

@@ -8,6 +8,8 @@ events.csv, packets.csv).  ``device``: the haptic device's ticks in compiled chu
 ``mujoco_ve``: the driver of a MuJoCo scene as the VE of Sec. IV (between VE updates the device's
 chunks, at each update MuJoCo in Python; ``mujoco`` imported lazily).  ``result``: what a run
 returns (``Result``, ``packet_table``), apart from the drivers so none imports another.
+``wall``: mode wall's driver, the device against a virtual wall in its own servo loop (its own
+compiled loop and records).
 May import: pspm.schema, pspm.extras, pspm.core, pspm.dynamics, pspm.network, pspm.haptics,
 pspm.coupling, pspm.scenarios (never analysis, plotting, the runtime or the CLI).
 """
