@@ -257,6 +257,8 @@ def simulate(cfg, method=None):
         mlog = {"table": {"t": t, "E_obs": eo.copy(), "E_port": D.sEp.copy(), "alpha": D.sal.copy()},
                 "totals": {"E_obs_min": [float(eo.min()), 0.0], "E_obs_final": [float(eo[-1]), 0.0],
                            "E_port_min": [float(D.sEp.min()), 0.0],
+                           # what the PC's damper took, sum alpha v^2 T (``analysis.compare``'s mechanism energy)
+                           "withheld": [float(np.sum(D.sal * D.svr[:, 0] ** 2) * P.Ts), 0.0],
                            "pc_ticks": [int(D.si[I_PC]), 0], "debt_max": [deficit, 0.0],
                            "debt_final": [float(max(0.0, -eo[-1])), 0.0]}}
     else:
