@@ -7,6 +7,8 @@ def _quad(d, K):
 
 
 def _K(cfg, side, n):
+    if cfg["mode"] == "wall" and side == "master":      # the device's set-position is the wall's
+        return np.broadcast_to(np.asarray(cfg["wall"]["K"], float), (n,))
     return np.broadcast_to(np.asarray(cfg[side]["K"], float), (n,))
 
 
@@ -109,6 +111,10 @@ def pending_credit(res, s):
     enc = np.broadcast_to(np.asarray(cfg[side]["encoder"], float), (n,))
     if np.any(enc > 0):     # the reading-error bound of each change of force (``sampled.force_change_bound``)
         h[1:] -= (enc * np.abs(np.diff(tap[:-1], axis=0))).sum(axis=1)
+    bt = np.broadcast_to(np.asarray(cfg[side].get("friction_trusted", 0.0), float), (n,))
+    if cfg["pspm"]["enabled"] and res.method in (None, "pspm") and np.any(bt > 0):   # mode wall: the trusted damping (``core.side.book_trusted``)
+        d = np.maximum(np.abs(dx) - 2.0 * enc, 0.0)
+        h += (bt * d * d).sum(axis=1) * cfg["servo_rate"]
     N = len(res.t)
     H = np.concatenate([[0.0], np.cumsum(h)])[:N]                   # booked over ticks < j
     eps = 0.25 / cfg["servo_rate"]                 # an event and the servo row of its tick
@@ -198,6 +204,25 @@ def round_off(res, V, W):
     return 1e-12 + 1e-9 * (float(np.max(np.abs(V))) + float(np.max(np.abs(W))) + paid) + reading_error(res)
 
 
+def velocity_memory(res):
+    """Mode wall with the backward-difference velocity: what the wall's damper may still take
+    from before a window, per servo row [J]: 1/2 |B_w| T vr^2 at a row in contact, else 0.
+
+    The damper's sample over tick k is (B_w / T) dx_(k-1) dx_k with dx = the readings' steps, and
+    (B_w / T) dx_(k-1) dx_k >= -(|B_w| / 2T) (dx_(k-1)^2 + dx_k^2): Colgate & Schenkel's b > K T / 2
+    + |B_w| covers every tick's half in the window, and the half of the tick before it, 1/2 |B_w|
+    T vr(t1)^2 (the estimate's memory), is credited at the window's start like a side's pending
+    harvest.  0 with any other estimate (exact: no memory)."""
+    cfg = res.config
+    N = len(res.t)
+    if cfg["master"].get("velocity") != "backward" or float(cfg["wall"]["B"]) == 0.0:
+        return np.zeros(N)
+    w = cfg["wall"]
+    vr = res.servo["vr"][0][:, 0]
+    contact = float(w["side"]) * (res.servo["xr"][0][:, 0] - float(w["x"])) > 0
+    return np.where(contact, 0.5 * abs(float(w["B"])) / float(cfg["servo_rate"]) * vr * vr, 0.0)
+
+
 def windowed_passivity(res, V=None, W=None):
     """Passivity over every window [t1, t2]: the pair's and each side's margin [J] (minus the
     largest energy made over a window, ``windowed_excess``; 0 up to round-off: passive), the
@@ -206,6 +231,8 @@ def windowed_passivity(res, V=None, W=None):
         V, W = passivity_series(res)
     sides = (0,) if res.ve is not None else (0, 1)
     credit = {s: pending_credit(res, s) for s in sides}
+    if res.config["mode"] == "wall":
+        credit[0] = credit[0] + velocity_memory(res)
     pair = sum(credit.values()) + (ve_pending(res) if res.ve is not None else 0.0)
     ex, i1, i2 = windowed_excess(V - W, pair)
     out = {"passivity_margin_windowed": -ex, "passivity_window": [float(res.t[i1]), float(res.t[i2])],
@@ -222,7 +249,9 @@ def not_passive_reasons(m, cfg):
     from pspm.scenarios.conditions import held_violations
 
     out = [v.message for v in held_violations(cfg)]
-    if not cfg["pspm"]["enabled"]:
+    if cfg["mode"] == "wall" and not cfg["pspm"]["enabled"]:
+        out.append("PSPM off (pspm.enabled = false: the plain wall, passive only by the device's own damping)")
+    elif not cfg["pspm"]["enabled"]:
         out.append("PSPM off (pspm.enabled = false: plain delayed PD coupling, no passivity claimed)")
     elif cfg["pspm"].get("sampling") == "continuous":
         out.append("pspm.sampling = 'continuous': D_min (5) as if the control (2) were continuous, which a "
@@ -326,6 +355,24 @@ def ve_audit(ve):
             "ve_world_energy_change": float(ve["E_w_next"][-1] - ve["E_w"][0]) if len(G) else 0.0}
 
 
+def cfg_mode(res):
+    return res.config["mode"]
+
+
+def wall_metrics(res):
+    """Mode wall: how far the device went into the wall [m] (``wall_penetration_max``, the true x),
+    how far the set-position ybar went past it [m] (``wall_ybar_past_max``: 0 for the plain wall;
+    PSPM's wall giving way), the ticks in contact (the reading beyond the wall), and the final reservoir [J]."""
+    w = res.config["wall"]
+    s, xw = float(w["side"]), float(w["x"])
+    sv = res.servo
+    pen = s * (sv["x"][0][:, 0] - xw)
+    past = s * (sv["ybar"][0][:, 0] - xw)
+    contact = s * (sv["xr"][0][:, 0] - xw) > 0
+    return {"wall_penetration_max": float(max(pen.max(), 0.0)), "wall_ybar_past_max": float(max(past.max(), 0.0)),
+            "wall_contact_ticks": int(contact.sum()), "E_final1": float(sv["E"][0][-1])}
+
+
 def compute_metrics(res):
     """All the metrics of a run, as a JSON-ready dict."""
     V, W = passivity_series(res)
@@ -383,6 +430,8 @@ def compute_metrics(res):
     m["coordination"] = coordination(res)
     m["final_abs_x1_minus_x2"] = float(np.linalg.norm(res.servo["x"][0][-1] - res.servo["x"][1][-1]))
     m["network"] = res.network
+    if cfg_mode(res) == "wall":
+        m.update(wall_metrics(res))
     m.update(windowed_passivity(res, V, W))
     m["passive"] = bool(m["passivity_margin_windowed"] >= -m["passivity_tolerance"])
     m["not_passive_reasons"] = [] if m["passive"] else not_passive_reasons(m, res.config)
