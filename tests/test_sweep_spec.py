@@ -206,14 +206,14 @@ def test_config_diff_handles_removed_and_added_keys():
 
 def test_shipped_specs_validate_and_examples_are_them():
     root = Path(__file__).resolve().parents[1]
-    assert {"delay-gain", "zwidth"} <= set(spec_names())
-    for name in ("delay-gain", "zwidth"):
+    assert {"delay-gain", "ve-wall"} <= set(spec_names())
+    for name in ("delay-gain", "ve-wall"):
         shipped = load_spec(name)
         example = load_spec(root / "examples" / "sweeps" / f"{name}.toml")
         assert shipped.to_dict() | {"source": None} == example.to_dict() | {"source": None}
         runs = list(shipped.runs())
         assert len(runs) == shipped.n_runs > 100
-    z = load_spec("zwidth")
+    z = load_spec("ve-wall")
     assert z.plot["largest"] == "slave.wall.stiffness" and set(z.methods) == {"pspm", "pd"}
 
 
@@ -303,8 +303,8 @@ def test_spec_names_resolve_to_the_shipped_specs_even_beside_a_directory_of_that
     from pspm.sweep.spec import spec_path
 
     monkeypatch.chdir(tmp_path)
-    (tmp_path / "zwidth").mkdir()                          # e.g. `pspm sweep zwidth --out zwidth`
-    assert spec_path("zwidth").name == "zwidth.toml" and spec_path("zwidth").is_file()
+    (tmp_path / "ve-wall").mkdir()                         # e.g. `pspm sweep ve-wall --out ve-wall`
+    assert spec_path("ve-wall").name == "ve-wall.toml" and spec_path("ve-wall").is_file()
     for bad in ("nosuch", "nosuch.toml"):
         with pytest.raises(ConfigError, match="nosuch"):
             spec_path(bad)

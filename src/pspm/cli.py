@@ -497,7 +497,7 @@ def _parser():
                            "(`pspm sweep [run] SPEC --out DIR`; `pspm sweep plot DIR` draws them)")
     ssub = sweep.add_subparsers(dest="sweep_cmd", required=True, metavar="{run,plot}")
     sw = ssub.add_parser("run", help="run a sweep (`pspm sweep SPEC ...` is short for `pspm sweep run SPEC ...`)")
-    sw.add_argument("spec", help="sweep SPEC: a TOML path or a shipped name (delay-gain, zwidth)")
+    sw.add_argument("spec", help="sweep SPEC: a TOML path or a shipped name (delay-gain, ve-wall)")
     sw.add_argument("--out", required=True, help="sweep directory (spec.json, rows/*.parquet)")
     sw.add_argument("--workers", type=int, default=None, help="local cluster processes (default: the cores)")
     sw.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="an existing Dask scheduler")
@@ -561,7 +561,7 @@ def _sweep_plot_parser(ssub):
                    "time)")
     p.add_argument("--method", action="append", default=[], metavar="M", help="only these methods (repeatable)")
     p.add_argument("--largest", default=None, metavar="AXIS",
-                   help="instead: the largest AXIS value whose runs are all stable and passive (e.g. the Z-width)")
+                   help="instead: the largest AXIS value whose runs are all stable and passive (e.g. the stiffest VE wall)")
     p.add_argument("--out", default=None, help="figure directory (default: DIR/maps)")
     return p
 

@@ -4,7 +4,7 @@
 draws); a bool metric's mean is the fraction of runs where it holds, a float's is the mean of its
 non-NaN values (NaN when none).  ``largest_ok``: per (x, y) cell, the largest value of a third
 axis up to which every run is ``stable`` and ``passive`` (all the smaller values too): e.g. the
-Z-width, the stiffest virtual wall the display renders passively and stably.  Axes with random
+stiffest VE wall the display renders passively and stably (``ve-wall``).  Axes with random
 draws are binned (``BINS`` bins, log-spaced for ``loguniform``).  Pure numpy; the figures are
 drawn by ``pspm.plotting.sweep``.
 """
