@@ -196,3 +196,95 @@ def bisect_next(bound):
 def agreement(found, analytic):
     """(found - analytic) / analytic [%] (NaN when the analytic bound is <= 0)."""
     return 100.0 * (found / analytic - 1.0) if analytic > 0 else math.nan
+
+
+def wall_series(res):
+    """Mode wall: the servo ticks' times [s], the device's penetration into the wall [m] (the true
+    position, > 0 in contact) and the wall controller's force on the device along the
+    penetration [N] (the command clipped at ``master.force_limit``, held over the tick), each
+    shape (N,)."""
+    cfg, sv = res.config, res.servo
+    s, xw = float(cfg["wall"]["side"]), float(cfg["wall"]["x"])
+    lim = float(cfg["master"]["force_limit"])
+    p = s * (np.asarray(sv["x"][0])[:, 0] - xw)
+    f = s * np.clip(np.asarray(sv["tau"][0])[:, 0], -lim, lim)
+    return np.asarray(res.t, float), p, f
+
+
+#: the settling test of a wall run: the final window [s] and the band [m] (``wall_stable``)
+STABLE_HOLD = 1.0
+STABLE_BAND = 1.0e-4
+
+
+def wall_stable(t, p, *, hold=STABLE_HOLD, band=STABLE_BAND):
+    """True if the run stays finite and the penetration settles: within ``band`` [m] of its final
+    value over the final ``hold`` [s] (the standard excitation ends with the hand holding the
+    device still in contact, so a contact that is not self-excited comes to rest; a growing
+    oscillation, or a limit cycle bouncing on the wall at the force limit, does not)."""
+    t, p = np.asarray(t, float), np.asarray(p, float)
+    if not np.isfinite(p).all():
+        return False
+    tail = t >= t[-1] - hold
+    return bool(np.abs(p[tail] - p[-1]).max() <= band)
+
+
+def analytic_bound(b, T, B, velocity):
+    """The largest passive wall stiffness [N/m] the theory gives for a velocity estimate.
+
+    ``"backward"`` (and ``"filtered"``, whose estimate is a filtered backward difference):
+    Colgate's ``2 (b - |B|) / T``.  ``"exact"`` (the sampled true velocity): ``2 (b - max(-B, 0))
+    / T``: a negative B makes energy at low frequency as with the backward difference, while a
+    positive one cannot be counted on (a motion whose velocity is zero at the samples escapes it),
+    so the stiffness alone must satisfy b > K T / 2.
+    """
+    if velocity == "exact":
+        return 2.0 * (float(b) - max(-float(B), 0.0)) / float(T)
+    return colgate_bound(b, T, B)
+
+
+def summarize(rows, *, b, T, velocity):
+    """The Z-width per method from its rows: the boundary per B and what the device displays.
+
+    Parameters
+    ----------
+    rows : list of dict
+        ``pspm.sweep.zwidth.run_zwidth``'s: ``method``, ``wall_K`` [N/m], ``wall_B`` [N s/m],
+        ``passive``, ``stable``, ``K_displayed`` [N/m], ``B_displayed`` [N s/m].
+    b : float
+        The device's viscous damping [N s/m].
+    T : float
+        The servo period [s].
+    velocity : str
+        ``master.velocity`` (``analytic_bound``).
+
+    Returns
+    -------
+    dict
+        Per method: ``boundary``, a list per B (ascending) of ``B``, ``K_passive``, ``K_active``,
+        ``K`` (the bracket's geometric mean) [N/m], ``resolution`` (K_active / K_passive - 1),
+        ``K_analytic`` [N/m], ``agreement_pct`` ((K - K_analytic) / K_analytic [%]),
+        ``K_stable`` (the largest K up to which every run is stable) and, at K_passive,
+        ``K_displayed`` [N/m] and ``B_displayed`` [N s/m]; and ``K_displayed_max`` [N/m], the
+        stiffest wall displayed by a passive and stable run (the Z-width in what the user feels).
+    """
+    out = {}
+    for m in dict.fromkeys(r["method"] for r in rows):
+        mine = [r for r in rows if r["method"] == m]
+        K = np.array([r["wall_K"] for r in mine])
+        B = np.array([r["wall_B"] for r in mine])
+        pas = np.array([r["passive"] for r in mine])
+        stab = np.array([r["stable"] for r in mine])
+        st = {bd.B: bd for bd in passive_boundary(K, B, stab)}
+        per_b = []
+        for bd in passive_boundary(K, B, pas):
+            ka = analytic_bound(b, T, bd.B, velocity)
+            at = [r for r in mine if r["wall_B"] == bd.B and r["wall_K"] == bd.K_passive]
+            per_b.append({"B": bd.B, "K_passive": bd.K_passive, "K_active": bd.K_active, "K": bd.K,
+                          "resolution": bd.resolution, "K_analytic": ka,
+                          "agreement_pct": agreement(bd.K, ka) if math.isfinite(bd.K) else math.nan,
+                          "K_stable": st[bd.B].K_passive,
+                          "K_displayed": at[0]["K_displayed"] if at else math.nan,
+                          "B_displayed": at[0]["B_displayed"] if at else math.nan})
+        good = [r["K_displayed"] for r in mine if r["passive"] and r["stable"] and math.isfinite(r["K_displayed"])]
+        out[m] = {"boundary": per_b, "K_displayed_max": max(good) if good else math.nan}
+    return out

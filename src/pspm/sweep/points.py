@@ -41,6 +41,7 @@ CRITERIA = {
     "band": (1.0e-3, "settling band: each side's distance to its final position [m] (arm: [rad])"),
     "hold": (1.0, "the final window over which both sides must stay in the band to be stable [s]"),
     "passive_tol": (1.0e-6, "passivity margin tolerance of `passive` [J]"),
+    "wall_band": (1.0e-4, "mode wall: `wall_stable`'s band around the final penetration [m]"),
 }
 
 
@@ -263,6 +264,48 @@ for _s in (1, 2):
         f"kinetic_energy_final{_s}": ("float", "J", f"side {_s}: kinetic energy at the end"),
     })
 
+def _fit(field):
+    """A column of mode wall's displayed impedance (``analysis.zwidth.fit_displayed``; NaN in the
+    other modes)."""
+    def fn(res, metrics, criteria):
+        if res.config["mode"] != "wall":
+            return math.nan
+        from pspm.analysis.zwidth import fit_displayed, wall_series
+
+        return getattr(fit_displayed(*wall_series(res)), field)
+    return fn
+
+
+def wall_stable(res, metrics, criteria):
+    """Mode wall: finite, and the penetration within ``band`` of its final value over the final
+    ``hold`` seconds (``analysis.zwidth.wall_stable``); False in the other modes."""
+    if res.config["mode"] != "wall":
+        return False
+    from pspm.analysis.zwidth import wall_series
+    from pspm.analysis.zwidth import wall_stable as settled
+
+    t, p, _ = wall_series(res)
+    return settled(t, p, hold=criteria["hold"], band=criteria["wall_band"])
+
+
+#: mode wall's columns (``pspm zwidth``): name -> (dtype, unit, doc, fn)
+WALL_METRICS = {
+    "K_displayed": ("float", "N/m", "mode wall: displayed stiffness, least squares of the wall force on penetration "
+                    "and velocity in contact (analysis.zwidth.fit_displayed)", _fit("K")),
+    "B_displayed": ("float", "N s/m", "mode wall: displayed damping of the same fit (b + B_displayed < 0: active)",
+                    _fit("B")),
+    "fit_r2": ("float", "", "mode wall: R^2 of the displayed-impedance fit", _fit("r2")),
+    "fit_rms": ("float", "N", "mode wall: RMS residual force of the displayed-impedance fit", _fit("rms")),
+    "fit_ticks": ("int", "", "mode wall: in-contact ticks fitted", _fit("n")),
+    "wall_stable": ("bool", "", "mode wall: finite, and the penetration within wall_band of its final value over the "
+                    "final `hold` seconds", wall_stable),
+}
+PASSTHROUGH.update({
+    "passivity_tolerance": ("float", "J", "the round-off a passive run's margin may show below 0"),
+    "wall_penetration_max": ("float", "m", "mode wall: the device's deepest penetration into the wall"),
+    "wall_ybar_past_max": ("float", "m", "mode wall: how far the set-position went past the wall (PSPM giving way)"),
+})
+
 ROW_METRICS = {
     "stable": RowMetric("stable", "bool", "", "finite and settled `hold` seconds before the end", stable,
                         folded_stable),
@@ -275,6 +318,7 @@ ROW_METRICS = {
                                "(NaN: unstable)",
                                settling_time, folded_settling_time),
     **{k: RowMetric(k, d, u, doc, _passthrough(k), _folded(k)) for k, (d, u, doc) in PASSTHROUGH.items()},
+    **{k: RowMetric(k, d, u, doc, fn) for k, (d, u, doc, fn) in WALL_METRICS.items()},
 }
 
 #: the metrics a run without logs measures (in the compiled loop: ``pspm.sim.online``)
@@ -287,7 +331,7 @@ DEFAULT_METRICS = ("stable", "passive", "passivity_margin", "tracking_rms", "set
 def folds(cfg, metric_names):
     """True if ``run_point`` measures this run without logs (the compiled loop: teleoperation, or
     haptic mode with the point proxy, not a MuJoCo VE; every metric in ``ONLINE``)."""
-    if cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco":
+    if (cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco") or cfg["mode"] == "wall":
         return False
     return all(ROW_METRICS[m].folded is not None for m in metric_names)
 
