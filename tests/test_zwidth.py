@@ -71,12 +71,12 @@ def test_fit_without_contact_is_nan():
 # ---------------------------------------------------------------- Colgate's line, the boundary
 
 def test_colgate_bound():
-    assert colgate_bound(2.0, 1e-3) == pytest.approx(4000.0)
-    assert colgate_bound(2.0, 1e-3, -0.5) == pytest.approx(3000.0)
-    assert colgate_bound(2.0, 1e-3, 0.5) == pytest.approx(3000.0)          # |B|
-    assert colgate_bound(2.0, 4e-3, 0.5) == pytest.approx(750.0)           # T
-    assert colgate_bound(1.0, 1e-3, 2.0) < 0
-    np.testing.assert_allclose(colgate_bound(2.0, 1e-3, np.array([-1.0, 0.0, 1.0])), [2000.0, 4000.0, 2000.0])
+    assert colgate_bound(2.0, 0.0, 1e-3) == pytest.approx(4000.0)
+    assert colgate_bound(2.0, -0.5, 1e-3) == pytest.approx(3000.0)
+    assert colgate_bound(2.0, 0.5, 1e-3) == pytest.approx(3000.0)          # |B|
+    assert colgate_bound(2.0, 0.5, 4e-3) == pytest.approx(750.0)           # T
+    assert colgate_bound(2.0, 0.5, 1e-3, "exact") == pytest.approx(5000.0)
+    assert colgate_bound(1.0, 2.0, 1e-3) < 0
 
 
 def test_passive_boundary_finds_the_first_failure_per_B():

@@ -1,17 +1,32 @@
-"""The Z-width of a sampled virtual wall (Colgate & Brown 1994) as data: Colgate's bound, the
-impedance a run displays at the device, the boundary of the passive region of a grid.
+"""The analytic Z-width bound of a sampled virtual wall (Colgate & Schenkel 1997; Colgate & Brown 1994).
 
-Pure numpy, no simulation: ``pspm.sweep.zwidth`` runs the points and calls these.
+A wall tau = -K (x_k - x_w) - B v_k computed at the servo ticks t_k = k T and held over each
+tick (zero-order hold), rendered on a device of mass m and viscous damping b, is passive iff
 
-- ``colgate_bound``: the largest wall stiffness K [N/m] a device of viscous damping b [N s/m]
-  renders passively at a servo period T [s] with a wall damping B [N s/m] estimated by a
-  backward difference: b > K T / 2 + |B| (Colgate & Schenkel 1997).
-- ``fit_displayed``: the stiffness and damping the device feels, a least-squares fit of the wall
-  force against penetration and velocity over the in-contact ticks, in the energy-consistent
-  form (see its docstring): a zero-order-hold wall of stiffness K shows K and a damping near
-  B - K T / 2, so b + B_displayed >= 0 is the passivity of the device and wall together.
-- ``passive_boundary``: per wall damping B, the largest K of a grid up to which every run is
-  passive (and the first K that is not); ``bisect_next``: the next K of a bisection between them.
+    b > K T / 2 + |B|        with the backward-difference velocity v_k = (x_k - x_(k-1)) / T
+
+(Colgate & Schenkel, "Passivity of a class of sampled-data systems: application to haptic
+interfaces", J. Robotic Systems 14(1), 1997; Colgate & Brown, "Factors affecting the Z-Width of a
+haptic display", ICRA 1994), independent of m.  Derivation, per tick with dx_k = x_(k+1) - x_k:
+the held spring releases 1/2 K dx_k^2 beyond its stored energy, the damper takes
+(B / T) dx_(k-1) dx_k (>= -(|B| / 2T)(dx_(k-1)^2 + dx_k^2)), and the device's damping at least
+(b / T) dx_k^2 (Cauchy-Schwarz); summed over any window, no energy is made iff
+b / T > K / 2 + |B| / T, and an oscillation at the Nyquist rate (B > 0) or a steady motion (B < 0)
+makes energy beyond it.  With the exact sampled velocity v_k = v(t_k) the damper's sample
+is B v_k dx_k = B v^2 T + O(T^2), so to first order in T the condition is
+
+    b + B > K T / 2          (exact velocity; for B = 0: K < 2 b / T exactly as above).
+
+Units: b, B [N s/m], T [s], K [N/m].
+
+The Z-width as data (``pspm zwidth``; ``pspm.sweep.zwidth`` runs the points and calls these):
+``fit_displayed``, the stiffness and damping a run displays at the device, a least-squares fit
+of the wall force against penetration and velocity over the in-contact ticks in the
+energy-consistent form (a zero-order-hold wall of stiffness K shows K and a damping near
+B - K T / 2, so b + B_displayed >= 0 is the passivity of the device and wall together);
+``passive_boundary``, per wall damping B the largest K of a grid up to which every run is
+passive, and ``bisect_next`` the next K of a bisection of its bracket; ``summarize``, the
+boundary per method against ``colgate_bound``.  May import: numpy; nothing of pspm.
 """
 import math
 from dataclasses import dataclass
@@ -19,29 +34,34 @@ from dataclasses import dataclass
 import numpy as np
 
 
-def colgate_bound(b, T, B=0.0):
-    """Colgate's sampled-wall bound: the largest passive wall stiffness [N/m].
-
-    A device of viscous damping ``b`` against a wall ``tau = -K x - B v``, ``v`` the backward
-    difference of the readings, computed and held each servo period ``T``, is passive iff
-    ``b > K T / 2 + |B|`` (Colgate & Schenkel 1997): ``K < 2 (b - |B|) / T``.
+def colgate_bound(b, B, T, velocity="backward"):
+    """The largest wall stiffness K_max [N/m] that stays passive (K < K_max) on a device of damping b.
 
     Parameters
     ----------
-    b : float or ndarray
+    b : float
         The device's viscous damping [N s/m] (>= 0).
+    B : float
+        The wall's damping [N s/m] (any sign).
     T : float
         The servo period [s] (> 0).
-    B : float or ndarray
-        The wall's damping [N s/m] (any sign).
+    velocity : {"backward", "exact"}
+        The velocity estimate of the wall's damper: the backward difference of the readings
+        (Colgate & Schenkel's bound, K_max = 2 (b - |B|) / T) or the exact sampled velocity (to
+        first order in T, K_max = 2 (b + B) / T).
 
     Returns
     -------
-    float or ndarray
-        ``2 (b - |B|) / T`` [N/m]; <= 0: no stiffness at all is passive.
+    float
+        K_max [N/m]; <= 0 when no stiffness is passive.
     """
-    out = 2.0 * (np.asarray(b, float) - np.abs(np.asarray(B, float))) / float(T)
-    return float(out) if out.ndim == 0 else out
+    if T <= 0:
+        raise ValueError(f"T: must be > 0, got {T!r}")
+    if velocity == "backward":
+        return 2.0 * (b - abs(B)) / T
+    if velocity == "exact":
+        return 2.0 * (b + B) / T
+    raise ValueError(f"velocity: must be 'backward' or 'exact', got {velocity!r}")
 
 
 @dataclass(frozen=True)
@@ -228,20 +248,6 @@ def wall_stable(t, p, *, hold=STABLE_HOLD, band=STABLE_BAND):
     return bool(np.abs(p[tail] - p[-1]).max() <= band)
 
 
-def analytic_bound(b, T, B, velocity):
-    """The largest passive wall stiffness [N/m] the theory gives for a velocity estimate.
-
-    ``"backward"`` (and ``"filtered"``, whose estimate is a filtered backward difference):
-    Colgate's ``2 (b - |B|) / T``.  ``"exact"`` (the sampled true velocity): ``2 (b - max(-B, 0))
-    / T``: a negative B makes energy at low frequency as with the backward difference, while a
-    positive one cannot be counted on (a motion whose velocity is zero at the samples escapes it),
-    so the stiffness alone must satisfy b > K T / 2.
-    """
-    if velocity == "exact":
-        return 2.0 * (float(b) - max(-float(B), 0.0)) / float(T)
-    return colgate_bound(b, T, B)
-
-
 def summarize(rows, *, b, T, velocity):
     """The Z-width per method from its rows: the boundary per B and what the device displays.
 
@@ -255,7 +261,8 @@ def summarize(rows, *, b, T, velocity):
     T : float
         The servo period [s].
     velocity : str
-        ``master.velocity`` (``analytic_bound``).
+        ``master.velocity``: ``"exact"`` compares with ``colgate_bound``'s exact-velocity bound,
+        the others (a backward difference, filtered or not) with Colgate's.
 
     Returns
     -------
@@ -277,7 +284,7 @@ def summarize(rows, *, b, T, velocity):
         st = {bd.B: bd for bd in passive_boundary(K, B, stab)}
         per_b = []
         for bd in passive_boundary(K, B, pas):
-            ka = analytic_bound(b, T, bd.B, velocity)
+            ka = colgate_bound(b, bd.B, T, "exact" if velocity == "exact" else "backward")
             at = [r for r in mine if r["wall_B"] == bd.B and r["wall_K"] == bd.K_passive]
             per_b.append({"B": bd.B, "K_passive": bd.K_passive, "K_active": bd.K_active, "K": bd.K,
                           "resolution": bd.resolution, "K_analytic": ka,
