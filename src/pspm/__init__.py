@@ -24,8 +24,8 @@ holds the version for them).
 from pspm._version import __version__  # noqa: F401 (the package's version)
 
 #: the public names, each loaded from ``pspm.api`` on first use
-__all__ = ["Comparison", "ConfigError", "MissingExtra", "Result", "RunDirectory", "Side", "compare", "load_config",
-           "method_names", "read_run", "scenario_names", "simulate"]
+__all__ = ["Comparison", "ConfigError", "MissingExtra", "Result", "RunDirectory", "Side", "ZWidth", "compare",
+           "load_config", "method_names", "read_run", "scenario_names", "simulate", "zwidth"]
 
 
 def __getattr__(name):

@@ -22,8 +22,8 @@ from pspm.extras import MissingExtra
 from pspm.schema import ConfigError
 from pspm.sim.result import Result as _SimResult
 
-__all__ = ["Comparison", "ConfigError", "MissingExtra", "Result", "RunDirectory", "Side", "compare", "load_config",  # noqa: F822 (Side: lazy)
-           "method_names", "read_run", "scenario_names", "simulate"]
+__all__ = ["Comparison", "ConfigError", "MissingExtra", "Result", "RunDirectory", "Side", "ZWidth", "compare",  # noqa: F822 (Side: lazy)
+           "load_config", "method_names", "read_run", "scenario_names", "simulate", "zwidth"]
 
 
 def __getattr__(name):
@@ -532,6 +532,198 @@ def compare(scenario, *, methods=None, seed=None, overrides=None, repeat=3, prog
             progress(m, results[m])
     return Comparison(config=cfgs[methods[0]], methods=tuple(methods),
                       rows=[results[m].metrics["compare"] for m in methods], results=results)
+
+
+#: the columns of ``zwidth.csv`` and their units (``zwidth.json``'s ``columns``)
+ZWIDTH_COLUMNS = {
+    "method": "", "wall_K": "N/m", "wall_B": "N s/m", "refined": "", "passive": "", "stable": "",
+    "K_displayed": "N/m", "B_displayed": "N s/m", "fit_r2": "", "fit_rms": "N", "fit_ticks": "", "margin": "J",
+    "passivity_tolerance": "J", "damper_memory": "J", "wall_penetration_max": "m", "wall_ybar_past_max": "m",
+    "wall_s": "s",
+}
+
+
+@dataclass
+class ZWidth:
+    """The Z-width of a servo-rate wall (``pspm zwidth``): a grid of runs over the wall's
+    stiffness and damping per method, and the boundary of the passive region.
+
+    Attributes
+    ----------
+    config : dict
+        The scenario's resolved config (``pspm.allow_active = true``), before the grid's keys.
+    methods : tuple of str
+        The methods (``pspm.sweep.zwidth.ZMETHODS``).
+    b : float
+        The device's viscous damping [N s/m] (``master.friction``).
+    T : float
+        The servo period [s].
+    velocity : str
+        ``master.velocity``.
+    rows : list of dict
+        A row per run (``ZWIDTH_COLUMNS``, SI units).
+    summary : dict
+        Per method, the boundary per B and the stiffest displayed wall
+        (``pspm.analysis.zwidth.summarize``).
+    """
+
+    config: dict
+    methods: tuple
+    b: float
+    T: float
+    velocity: str
+    rows: list = field(repr=False)
+    summary: dict = field(repr=False)
+
+    def boundary(self, method):
+        """The largest passive stiffness per wall damping of ``method``.
+
+        Returns
+        -------
+        list of (float, float)
+            (B [N s/m], K_passive [N/m]), B ascending (NaN: not even the smallest K).
+        """
+        return [(q["B"], q["K_passive"]) for q in self.summary[method]["boundary"]]
+
+    def to_dataframe(self):
+        """The rows as a pandas DataFrame (the ``pandas`` extra)."""
+        return _pandas().DataFrame(self.rows)
+
+    def plot(self, *, title=None):
+        """The figure of ``zwidth.png`` (``pspm.plotting.plot_zwidth``).
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        from pspm.plotting import plot_zwidth
+
+        return plot_zwidth(self, title=title)
+
+    def save(self, out, *, plot=True):
+        """Write ``zwidth.csv`` (a row per run), ``zwidth.json`` (the summary, the columns' units,
+        the config) and, with ``plot``, ``zwidth.png`` into ``out``.
+
+        Returns
+        -------
+        pathlib.Path
+            ``out``.
+        """
+        import csv
+        import json
+
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        with open(out / "zwidth.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(ZWIDTH_COLUMNS), extrasaction="ignore")
+            w.writeheader()
+            w.writerows(self.rows)
+        doc = {"scenario": self.config["name"], "methods": list(self.methods), "b": self.b, "T": self.T,
+               "servo_rate": 1.0 / self.T, "velocity": self.velocity,
+               "units": {"b": "N s/m", "T": "s", "servo_rate": "Hz", "K": "N/m", "B": "N s/m"},
+               "columns": ZWIDTH_COLUMNS,
+               "passive": "the windowed passivity margin >= -(its round-off tolerance + damper_memory)",
+               "stable": "finite, and the penetration within 0.1 mm of its final value over the final second (the "
+                         "hand holding the device still in contact)",
+               "summary": self.summary, "config": self.config}
+        (out / "zwidth.json").write_text(json.dumps(doc, indent=1, default=float,
+                                                    allow_nan=True).replace("NaN", "null") + "\n")
+        if plot:
+            self.plot().savefig(out / "zwidth.png", dpi=110)
+        return out
+
+
+def zwidth(scenario="haptic-wall", *, methods=("pd", "pspm"), K=None, B=None, refine=6, workers=1, overrides=None,
+           excitation="standard", progress=False):
+    """The Colgate-Brown Z-width of a mode-wall scenario: which (K, B) walls each method renders
+    passively, what the device displays, against Colgate's bound.
+
+    Each grid point is one run with ``pspm.allow_active = true`` (active walls run and are
+    reported) and the standard excitation (``pspm.sweep.zwidth.standard_excitation``); then
+    ``refine`` bisection steps of the boundary at every B.
+
+    Parameters
+    ----------
+    scenario : str or path
+        A ``mode = "wall"`` scenario (``haptic-wall``).
+    methods : sequence of str or str
+        Of ``pd``, ``pspm``, ``pspm-trusted`` (PSPM with ``master.friction_trusted`` =
+        ``master.friction``), ``rkh`` (``tdpa.kind = "rkh"``).
+    K : (float, float, int), optional
+        ``wall.K`` [N/m], log-spaced: (lo, hi, n); default 0.25 to 4 x 2 b / T, 9 values.
+    B : (float, float, int), optional
+        ``wall.B`` [N s/m], linearly spaced: (lo, hi, n); default -0.75 b to 0.75 b, 7 values.
+    refine : int
+        Bisection steps per B (each halves the bracket in log K; 6 steps of a 2x grid: 1.1 %).
+    workers : int
+        1: in this process; > 1: on a local Dask cluster (the ``sweep`` extra).
+    overrides : mapping or sequence, optional
+        Config keys for every point, as ``load_config``'s (e.g. ``{"master.velocity": "exact"}``).
+    excitation : str
+        ``"standard"`` or ``"scenario"`` (the scenario's own operator phases).
+    progress : bool
+        Progress lines on stderr.
+
+    Returns
+    -------
+    ZWidth
+
+    Raises
+    ------
+    ConfigError
+        A bad scenario (not mode wall), method, range or key (one line).
+
+    Examples
+    --------
+    >>> import pspm
+    >>> zw = pspm.zwidth("haptic-wall", methods=["pd"], K=(2000.0, 8000.0, 3), B=(0.0, 0.0, 1),
+    ...                  refine=4)                                         # doctest: +SKIP
+    >>> zw.boundary("pd")                   # [(B, largest passive K)]: Colgate's 2 b / T = 4000 N/m
+    [(0.0, 4000.0)]
+    >>> zw.save("runs/zwidth")              # zwidth.csv, zwidth.json, zwidth.png  # doctest: +SKIP
+    """
+    from pspm.analysis.zwidth import summarize
+    from pspm.sweep import zwidth as zw
+
+    ms = zw.parse_methods(methods if isinstance(methods, str) else list(methods))
+    ov = [_as_pair(o) for o in _overrides(overrides)]
+    base = zw.base_config(scenario, ov)
+    dk, db = zw.default_grid(base)
+    K = dk if K is None else _grid("K", K, log=True)
+    B = db if B is None else _grid("B", B, log=False)
+    if isinstance(refine, bool) or not isinstance(refine, int) or refine < 0:
+        raise ConfigError(f"refine: must be an integer >= 0, got {refine!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"workers: must be an integer >= 1, got {workers!r}")
+    specs = zw.zwidth_specs(scenario, ms, K=K, B=B, overrides=ov, excitation=excitation)
+    rows = zw.run_zwidth(specs, refine=refine, workers=workers, progress=progress)
+    b, T = zw.device(base)
+    velocity = base["master"]["velocity"]
+    return ZWidth(config=base, methods=ms, b=b, T=T, velocity=velocity, rows=rows,
+                  summary=summarize(rows, b=b, T=T, velocity=velocity))
+
+
+def _as_pair(o):
+    """An override as (key, value): ``KEY=VALUE`` strings parsed as ``resolve`` does."""
+    if isinstance(o, str):
+        from pspm.scenarios.config import parse_override
+
+        return parse_override(o)
+    return tuple(o)
+
+
+def _grid(key, g, *, log):
+    from pspm.sweep.zwidth import parse_range
+
+    if isinstance(g, str):
+        return parse_range(g, key, log=log)
+    try:
+        lo, hi, n = g
+    except (TypeError, ValueError):
+        raise ConfigError(f"{key}: expected (lo, hi, n), got {g!r}") from None
+    if isinstance(n, bool) or not isinstance(n, int):
+        raise ConfigError(f"{key}: n must be an integer, got {n!r}")
+    return parse_range(f"{lo}:{hi}:{n}", key, log=log)
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,5 @@
-"""Command line: ``pspm list | run | compare | reproduce | bench | sweep [run|plot] | side | relay | teleop |
-keygen | devices | trace stats | export``, one parser tree (``_parser``).
+"""Command line: ``pspm list | run | compare | reproduce | bench | sweep [run|plot] | zwidth | side | relay |
+teleop | keygen | devices | trace stats | export``, one parser tree (``_parser``).
 
 Bad input (unknown scenario or key, wrong type, out-of-range value) prints one line
 ``pspm: error: ...`` and exits with 2 before anything is written; so does a missing optional
@@ -289,6 +289,35 @@ def _cmd_sweep_plot(a):
     return 0
 
 
+def _cmd_zwidth(a):
+    from pspm.api import zwidth
+    from pspm.scenarios import ConfigError
+    from pspm.sweep.zwidth import parse_methods, parse_range
+
+    if a.workers < 1:
+        raise ConfigError(f"--workers: must be >= 1, got {a.workers}")
+    if a.refine < 0:
+        raise ConfigError(f"--refine: must be >= 0, got {a.refine}")
+    methods = parse_methods(a.methods)
+    K = parse_range(a.K, "--K", log=True) if a.K else None
+    B = parse_range(a.B, "--B", log=False) if a.B else None
+    zw = zwidth(a.scenario, methods=methods, K=K, B=B, refine=a.refine, workers=a.workers, overrides=a.set,
+                excitation=a.excitation, progress=not a.no_progress)
+    zw.save(a.out, plot=not a.no_plot)
+    print(f"{zw.config['name']}: b = {zw.b:g} N s/m, T = {1e3 * zw.T:g} ms, velocity {zw.velocity}; "
+          f"largest passive K per B [N/m] (Colgate's 2 (b - |B|) / T in brackets)")
+    for m, s in zw.summary.items():
+        cells = []
+        for q in s["boundary"]:
+            k = "none" if math.isnan(q["K_passive"]) else (f">= {q['K_passive']:.0f}" if math.isnan(q["K_active"])
+                                                          else f"{q['K']:.0f}")
+            cells.append(f"B {q['B']:+.2g}: {k} ({q['K_analytic']:.0f})")
+        print(f"  {m:<13} " + "; ".join(cells))
+        print(f"  {'':<13} stiffest wall displayed by a passive, stable run: {s['K_displayed_max']:.0f} N/m")
+    print(f"-> {a.out}/zwidth.csv, zwidth.json" + ("" if a.no_plot else ", zwidth.png"))
+    return 0
+
+
 def _cmd_side(a):
     from pspm.apps.side import side_main
     from pspm.interop.foxglove_live import check, run_side
@@ -504,6 +533,28 @@ def _parser():
     sw.add_argument("--resume", action="store_true", help="run only the runs DIR does not hold yet")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     _sweep_plot_parser(ssub)
+    zw = sub.add_parser("zwidth", help="the Colgate-Brown Z-width of a servo-rate wall: a grid over wall.K x wall.B "
+                        "per method, passive and stable, the displayed stiffness and damping; DIR/zwidth.csv, .json, .png")
+    zw.add_argument("scenario", help="a mode = 'wall' scenario (name or TOML path), e.g. haptic-wall")
+    zw.add_argument("--out", required=True, help="output directory")
+    zw.add_argument("--methods", default="pd,pspm",
+                    help="comma-separated: pd, pspm, pspm-trusted (master.friction_trusted = master.friction), rkh "
+                    "(tdpa.kind = 'rkh'); default pd,pspm")
+    zw.add_argument("--workers", type=_int_arg("--workers"), default=1,
+                    help="1: in this process; > 1: a local Dask cluster of N processes (the sweep extra)")
+    zw.add_argument("--K", default=None, metavar="LO:HI:N",
+                    help="wall.K grid [N/m], log-spaced (default 0.25 to 4 x 2 b / T, 9 values)")
+    zw.add_argument("--B", default=None, metavar="LO:HI:N",
+                    help="wall.B grid [N s/m], linear, any sign (default -0.75 b to 0.75 b, 7 values)")
+    zw.add_argument("--refine", type=_int_arg("--refine"), default=6,
+                    help="bisection steps of the passive boundary at each B (default 6)")
+    zw.add_argument("--excitation", default="standard", choices=("standard", "scenario"),
+                    help="standard: push in, a 1-20 Hz chirp of the hand in contact, hold; scenario: the "
+                    "scenario's own operator phases")
+    zw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a config key for every point, e.g. master.velocity=exact")
+    zw.add_argument("--no-plot", action="store_true", help="do not write zwidth.png")
+    zw.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     k = sub.add_parser("keygen", help="write a fresh random pre-shared key to a new file (mode 0600)")
     k.add_argument("file", help="the key file to create (never overwritten)")
     sub.add_parser("devices", help="the device backends and whether each can run here")
@@ -598,7 +649,7 @@ def main(argv=None):
     cmd = "sweep-plot" if a.cmd == "sweep" and a.sweep_cmd == "plot" else a.cmd
     cmds = {"list": _cmd_list, "run": _cmd_run, "compare": _cmd_compare, "reproduce": _cmd_reproduce,
             "bench": _cmd_bench, "side": _cmd_side, "relay": _cmd_relay, "teleop": _cmd_teleop, "keygen": _cmd_keygen,
-            "sweep": _cmd_sweep, "sweep-plot": _cmd_sweep_plot, "export": _cmd_export, "devices": _cmd_devices,
+            "sweep": _cmd_sweep, "sweep-plot": _cmd_sweep_plot, "zwidth": _cmd_zwidth, "export": _cmd_export, "devices": _cmd_devices,
             "trace": _cmd_trace}
     try:
         code = cmds[cmd](a)

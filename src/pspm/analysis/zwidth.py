@@ -231,6 +231,31 @@ def wall_series(res):
     return np.asarray(res.t, float), p, f
 
 
+def damper_memory(res):
+    """Mode wall: the most energy [J] the wall's damper can carry from one tick to the next,
+    ``|B| / (2 T) max_k dx_k^2`` over the ticks in contact (dx_k the change of the readings over
+    tick k); 0 with the exact velocity.
+
+    A backward-difference damper's force uses the previous reading, a state the windowed storage
+    V (the device's kinetic energy, the wall spring's 1/2 K (x - ybar)^2) does not count: in
+    Colgate & Schenkel's derivation its work (B / T) dx_(k-1) dx_k is bounded by
+    (|B| / 2T)(dx_(k-1)^2 + dx_k^2), so a window that starts between two ticks can show up to
+    (|B| / 2T) dx_(k-1)^2 of it as energy made although the wall is passive.  ``pspm zwidth``
+    allows it on top of the round-off: one tick's worth, while a wall active by e makes
+    e * int v^2 dt over the whole contact.
+    """
+    cfg = res.config
+    if cfg["master"].get("velocity") == "exact" or float(cfg["wall"]["B"]) == 0.0:
+        return 0.0
+    s, xw = float(cfg["wall"]["side"]), float(cfg["wall"]["x"])
+    xr = np.asarray(res.servo["xr"][0])[:, 0]
+    inside = s * (xr - xw) > 0
+    dx = np.diff(xr)[inside[1:]]
+    if not len(dx):
+        return 0.0
+    return float(abs(float(cfg["wall"]["B"])) * float(cfg["servo_rate"]) * 0.5 * (dx * dx).max())
+
+
 #: the settling test of a wall run: the final window [s] and the band [m] (``wall_stable``)
 STABLE_HOLD = 1.0
 STABLE_BAND = 1.0e-4

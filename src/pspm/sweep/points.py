@@ -276,6 +276,17 @@ def _fit(field):
     return fn
 
 
+def _wall_fn(name):
+    """A scalar of ``analysis.zwidth`` of a wall run (NaN in the other modes)."""
+    def fn(res, metrics, criteria):
+        if res.config["mode"] != "wall":
+            return math.nan
+        from pspm.analysis import zwidth
+
+        return getattr(zwidth, name)(res)
+    return fn
+
+
 def wall_stable(res, metrics, criteria):
     """Mode wall: finite, and the penetration within ``band`` of its final value over the final
     ``hold`` seconds (``analysis.zwidth.wall_stable``); False in the other modes."""
@@ -297,6 +308,8 @@ WALL_METRICS = {
     "fit_r2": ("float", "", "mode wall: R^2 of the displayed-impedance fit", _fit("r2")),
     "fit_rms": ("float", "N", "mode wall: RMS residual force of the displayed-impedance fit", _fit("rms")),
     "fit_ticks": ("int", "", "mode wall: in-contact ticks fitted", _fit("n")),
+    "damper_memory": ("float", "J", "mode wall: the most energy the backward-difference damper carries between ticks "
+                      "(analysis.zwidth.damper_memory)", _wall_fn("damper_memory")),
     "wall_stable": ("bool", "", "mode wall: finite, and the penetration within wall_band of its final value over the "
                     "final `hold` seconds", wall_stable),
 }

@@ -64,14 +64,15 @@ REFINE = 0
 
 #: the standard excitation, in the wall's frame: depth of the hand's target behind the wall [m],
 #: the chirp's amplitude [m] and frequencies [Hz], the phases' ends [s]
-DEPTH, CHIRP_AMP, CHIRP_F0, CHIRP_F1 = 0.012, 0.002, 1.0, 20.0
+DEPTH, CHIRP_AMP, CHIRP_F0, CHIRP_F1 = 0.012, 0.0002, 1.0, 20.0
 T_GRASP, T_IN, T_SETTLE, T_CHIRP, T_END = 0.3, 1.3, 2.0, 5.0, 7.5
 
 
 def standard_excitation(x_w, side):
     """The operator's phases of a Z-width point: hold the device (0-0.3 s), push it in with a
     minimum-jerk reach to ``DEPTH`` behind the wall (to 1.3 s), hold (to 2 s), a chirp of the
-    hand in contact (amplitude 2 mm, 1 to 20 Hz, to 5 s), then hold still in contact (to 7.5 s:
+    hand in contact (amplitude 0.2 mm, 1 to 20 Hz, to 5 s: small enough that the device stays in
+    contact through the contact's resonance, so that the wall is the linear one of Colgate's analysis), then hold still in contact (to 7.5 s:
     ``wall_stable`` is judged over the last second).
 
     Parameters
@@ -95,7 +96,7 @@ def standard_excitation(x_w, side):
 
 
 #: the row metrics of a Z-width point
-METRICS = ("passive", "passivity_margin_windowed", "passivity_tolerance", "wall_stable", "K_displayed",
+METRICS = ("passive", "passivity_margin_windowed", "passivity_tolerance", "damper_memory", "wall_stable", "K_displayed",
            "B_displayed", "fit_r2", "fit_rms", "fit_ticks", "wall_penetration_max", "wall_ybar_past_max")
 
 
@@ -249,7 +250,8 @@ def run_zwidth(specs, *, refine=REFINE, workers=1, progress=True, echo=None):
     -------
     list of dict
         One row per run: ``method`` (the ``ZMETHODS`` name), ``wall_K`` [N/m], ``wall_B``
-        [N s/m], ``refined`` (a bisection's run), ``passive`` (margin >= -tolerance), ``stable``
+        [N s/m], ``refined`` (a bisection's run), ``passive`` (the windowed margin >= minus its
+        round-off tolerance and the damper's memory, ``analysis.zwidth.damper_memory``), ``stable``
         (``wall_stable``) and the ``METRICS`` columns.
     """
     import contextlib
@@ -309,7 +311,7 @@ def run_zwidth(specs, *, refine=REFINE, workers=1, progress=True, echo=None):
 def _row(r, name, refined):
     """A Z-width row of a sweep row ``r``."""
     out = {"method": name, "wall_K": float(r["wall.K"]), "wall_B": float(r["wall.B"]), "refined": refined}
-    margin, tol = r["passivity_margin_windowed"], r["passivity_tolerance"]
+    margin, tol = r["passivity_margin_windowed"], r["passivity_tolerance"] + r["damper_memory"]
     out["passive"] = bool(np.isfinite(margin) and margin >= -tol)
     out["stable"] = bool(r["wall_stable"])
     for k in METRICS:
