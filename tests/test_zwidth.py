@@ -105,3 +105,105 @@ def test_bisection_halves_the_bracket_in_log_K():
         k = bisect_next(lo)
         lo = Boundary(0.0, k, lo.K_active) if k <= edge else Boundary(0.0, lo.K_passive, k)
     assert lo.K_passive <= edge < lo.K_active and lo.resolution < 0.01
+
+
+# ---------------------------------------------------------------- the CLI's errors
+
+@pytest.mark.parametrize("args, needle", [
+    (["--methods", "pd,nope"], "--methods: unknown method 'nope'; known: pd, pspm, pspm-trusted, rkh"),
+    (["--methods", "pd,pd"], "--methods: listed twice"),
+    (["--K", "100:50:3"], "--K: expected finite lo < hi and n >= 1"),
+    (["--K", "0:5000:3"], "--K: the stiffness is log-spaced: lo must be > 0"),
+    (["--B=-1:1"], "--B: expected lo:hi:n"),
+    (["--workers", "0"], "--workers: must be >= 1, got 0"),
+    (["--refine", "-1"], "--refine: must be >= 0, got -1"),
+    (["--set", "wall.K=-5"], "wall.K: must be > 0"),
+])
+def test_cli_errors_are_one_line_naming_the_option(args, needle, tmp_path, capsys):
+    from pspm.cli import main
+
+    out = tmp_path / "zw"
+    assert main(["zwidth", "haptic-wall", "--out", str(out), *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("pspm: error: ") and needle in err and "\n" not in err
+    assert not out.exists()
+
+
+def test_cli_refuses_a_scenario_without_a_servo_loop_wall(tmp_path, capsys):
+    from pspm.cli import main
+
+    assert main(["zwidth", "contact", "--out", str(tmp_path / "zw")]) == 2
+    assert "pspm zwidth needs a mode = 'wall' scenario" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- against the analytic bound
+
+#: three devices (b [N s/m], servo period T [s])
+DEVICES = [(2.0, 1e-3), (1.0, 5e-4), (4.0, 2.5e-3)]
+
+
+def _boundary(b, T, velocity, B_values, *, methods=("pd",)):
+    """The boundary ``pspm zwidth`` finds per B: a 2-point K grid around 2 b / T and 5 bisection
+    steps (2^(1/32): a 2.2 % bracket, whose geometric mean is within 1.1 % of the edge)."""
+    import pspm
+
+    k0 = 2.0 * b / T
+    B = (min(B_values), max(B_values), len(B_values)) if len(B_values) > 1 else (B_values[0], B_values[0], 1)
+    zw = pspm.zwidth("haptic-wall", methods=methods, K=(0.35 * k0, 1.6 * k0, 2), B=B, refine=5,
+                     overrides={"master.friction": b, "servo_rate": 1.0 / T, "master.velocity": velocity})
+    assert zw.b == b and zw.T == pytest.approx(T)
+    return {q["B"]: q for q in zw.summary[methods[0]]["boundary"]}, zw
+
+
+@pytest.mark.parametrize("b, T", DEVICES)
+def test_pd_backward_difference_boundary_is_colgates(b, T):
+    """Colgate & Schenkel: b > K T / 2 + |B|.  A B <= 0 wall makes its energy at low frequency,
+    which the standard excitation (a push and a 1-20 Hz chirp) exercises: the boundary found lies
+    within 5 % of 2 (b - |B|) / T."""
+    found, _ = _boundary(b, T, "backward", [-0.5 * b, 0.0])
+    for B in (-0.5 * b, 0.0):
+        q = found[B]
+        assert q["resolution"] < 0.05
+        assert q["K"] == pytest.approx(colgate_bound(b, B, T), rel=0.05), q
+        # and the device displays what Colgate's derivation says: b + B_displayed = 0 at the edge
+        assert q["B_displayed"] == pytest.approx(-b, abs=0.05 * b)
+
+
+@pytest.mark.parametrize("b, T", DEVICES)
+def test_pd_exact_velocity_boundary_is_2b_over_T(b, T):
+    """With the exact sampled velocity: K = 2 b / T at B = 0, and to first order in T
+    b + B = K T / 2 on either side (``colgate_bound(..., "exact")``)."""
+    found, _ = _boundary(b, T, "exact", [-0.5 * b, 0.0, 0.5 * b])
+    assert found[0.0]["K"] == pytest.approx(2.0 * b / T, rel=0.05)
+    for B in (-0.5 * b, 0.5 * b):
+        assert found[B]["K"] == pytest.approx(colgate_bound(b, B, T, "exact"), rel=0.05)
+
+
+def test_a_positive_damping_wall_under_a_hand_passes_colgates_bound():
+    """Measured, not Colgate's: with B > 0 the worst case of b > K T / 2 + |B| is a motion at the
+    Nyquist rate (alternating samples, straight between them) that a hand on an inertial device
+    does not make; under the standard excitation the boundary is the first-order b + B = K T / 2."""
+    b, T = 2.0, 1e-3
+    found, _ = _boundary(b, T, "backward", [0.5 * b])
+    q = found[0.5 * b]
+    assert q["K"] > 1.5 * colgate_bound(b, 0.5 * b, T)
+    assert q["K"] == pytest.approx(2.0 * (b + 0.5 * b) / T, rel=0.05)
+
+
+def test_zwidth_writes_its_files(tmp_path):
+    import csv
+    import json
+
+    from pspm.cli import main
+
+    out = tmp_path / "zw"
+    assert main(["zwidth", "haptic-wall", "--out", str(out), "--methods", "pd,pspm", "--K", "2000:8000:2",
+                 "--B", "0:0:1", "--refine", "2", "--no-progress"]) == 0
+    rows = list(csv.DictReader(open(out / "zwidth.csv")))
+    for c in ("method", "wall_K", "wall_B", "passive", "stable", "K_displayed", "B_displayed", "margin"):
+        assert c in rows[0]
+    assert {r["method"] for r in rows} == {"pd", "pspm"} and len(rows) == 2 * (2 + 2)
+    doc = json.loads((out / "zwidth.json").read_text())
+    assert doc["columns"]["wall_K"] == "N/m" and doc["T"] == pytest.approx(1e-3) and doc["b"] == 2.0
+    assert doc["summary"]["pd"]["boundary"][0]["K_passive"] < 4000.0 * 1.2
+    assert (out / "zwidth.png").stat().st_size > 10000

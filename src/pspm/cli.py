@@ -545,7 +545,7 @@ def _parser():
     zw.add_argument("--K", default=None, metavar="LO:HI:N",
                     help="wall.K grid [N/m], log-spaced (default 0.25 to 4 x 2 b / T, 9 values)")
     zw.add_argument("--B", default=None, metavar="LO:HI:N",
-                    help="wall.B grid [N s/m], linear, any sign (default -0.75 b to 0.75 b, 7 values)")
+                    help="wall.B grid [N s/m], linear, any sign (default -0.75 b to 0.75 b, 7 values; a negative lo as --B=-1.5:1.5:7)")
     zw.add_argument("--refine", type=_int_arg("--refine"), default=6,
                     help="bisection steps of the passive boundary at each B (default 6)")
     zw.add_argument("--excitation", default="standard", choices=("standard", "scenario"),

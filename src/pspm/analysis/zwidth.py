@@ -232,28 +232,29 @@ def wall_series(res):
 
 
 def damper_memory(res):
-    """Mode wall: the most energy [J] the wall's damper can carry from one tick to the next,
-    ``|B| / (2 T) max_k dx_k^2`` over the ticks in contact (dx_k the change of the readings over
-    tick k); 0 with the exact velocity.
+    """Mode wall: one tick of the wall damper's work [J], ``|B| max_k |v^_k dx_k|`` over the ticks in
+    contact (v^_k the velocity estimate the force used, dx_k the change of the readings over the
+    tick); 0 with B = 0.
 
-    A backward-difference damper's force uses the previous reading, a state the windowed storage
-    V (the device's kinetic energy, the wall spring's 1/2 K (x - ybar)^2) does not count: in
-    Colgate & Schenkel's derivation its work (B / T) dx_(k-1) dx_k is bounded by
-    (|B| / 2T)(dx_(k-1)^2 + dx_k^2), so a window that starts between two ticks can show up to
-    (|B| / 2T) dx_(k-1)^2 of it as energy made although the wall is passive.  ``pspm zwidth``
-    allows it on top of the round-off: one tick's worth, while a wall active by e makes
-    e * int v^2 dt over the whole contact.
+    The damper's held force carries state the windowed storage V (the device's kinetic energy, the
+    wall spring's 1/2 K (x - ybar)^2) does not count: the previous reading of a backward
+    difference (Colgate & Schenkel bound its work (B / T) dx_(k-1) dx_k by (|B| / 2T)(dx_(k-1)^2 +
+    dx_k^2), so a window that starts between two ticks shows up to (|B| / 2T) dx_(k-1)^2 as energy
+    made), or the velocity at the tick's start held through an impact (the exact estimate).  A
+    window of one or two ticks at the first impact then shows energy made although the run is
+    passive from t = 0.  ``pspm zwidth`` allows one tick of it on top of the round-off, while a
+    wall active by e makes e * int v^2 dt over the whole contact, hundreds of ticks.
     """
     cfg = res.config
-    if cfg["master"].get("velocity") == "exact" or float(cfg["wall"]["B"]) == 0.0:
+    B = abs(float(cfg["wall"]["B"]))
+    if B == 0.0:
         return 0.0
     s, xw = float(cfg["wall"]["side"]), float(cfg["wall"]["x"])
     xr = np.asarray(res.servo["xr"][0])[:, 0]
-    inside = s * (xr - xw) > 0
-    dx = np.diff(xr)[inside[1:]]
-    if not len(dx):
-        return 0.0
-    return float(abs(float(cfg["wall"]["B"])) * float(cfg["servo_rate"]) * 0.5 * (dx * dx).max())
+    vr = np.asarray(res.servo["vr"][0])[:, 0]
+    inside = (s * (xr[:-1] - xw) > 0)
+    w = np.abs(vr[:-1] * np.diff(xr))[inside]
+    return float(B * w.max()) if len(w) else 0.0
 
 
 #: the settling test of a wall run: the final window [s] and the band [m] (``wall_stable``)
