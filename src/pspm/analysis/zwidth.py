@@ -236,14 +236,16 @@ def damper_memory(res):
     contact (v^_k the velocity estimate the force used, dx_k the change of the readings over the
     tick); 0 with B = 0.
 
-    The damper's held force carries state the windowed storage V (the device's kinetic energy, the
-    wall spring's 1/2 K (x - ybar)^2) does not count: the previous reading of a backward
-    difference (Colgate & Schenkel bound its work (B / T) dx_(k-1) dx_k by (|B| / 2T)(dx_(k-1)^2 +
-    dx_k^2), so a window that starts between two ticks shows up to (|B| / 2T) dx_(k-1)^2 as energy
-    made), or the velocity at the tick's start held through an impact (the exact estimate).  A
-    window of one or two ticks at the first impact then shows energy made although the run is
-    passive from t = 0.  ``pspm zwidth`` allows one tick of it on top of the round-off, while a
-    wall active by e makes e * int v^2 dt over the whole contact, hundreds of ticks.
+    The damper's held force carries state that the windowed storage V (the device's kinetic
+    energy, the wall spring's 1/2 K (x - ybar)^2) does not hold: the velocity of the tick's start
+    held through the tick.  At the first impact, where the velocity falls within a tick, a window
+    of one tick then shows energy made (1e-10 to 1e-6 J on ``haptic-wall``) although the run is
+    passive from t = 0 and over every longer window, with every estimate (the backward
+    difference's memory between ticks, 1/2 |B| T v^^2, is credited by the margin itself,
+    ``analysis.metrics.velocity_memory``, but not this).  ``pspm zwidth`` allows one tick of the
+    damper's work on top of the round-off, while a wall active by e makes e * int v^2 dt over the
+    whole contact, hundreds of ticks: the price is a resolution of a few per cent at long servo
+    periods.
     """
     cfg = res.config
     B = abs(float(cfg["wall"]["B"]))

@@ -308,7 +308,7 @@ WALL_METRICS = {
     "fit_r2": ("float", "", "mode wall: R^2 of the displayed-impedance fit", _fit("r2")),
     "fit_rms": ("float", "N", "mode wall: RMS residual force of the displayed-impedance fit", _fit("rms")),
     "fit_ticks": ("int", "", "mode wall: in-contact ticks fitted", _fit("n")),
-    "damper_memory": ("float", "J", "mode wall: the most energy the backward-difference damper carries between ticks "
+    "damper_memory": ("float", "J", "mode wall: one tick of the wall damper's work, allowed by pspm zwidth's passive "
                       "(analysis.zwidth.damper_memory)", _wall_fn("damper_memory")),
     "wall_stable": ("bool", "", "mode wall: finite, and the penetration within wall_band of its final value over the "
                     "final `hold` seconds", wall_stable),
