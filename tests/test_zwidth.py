@@ -207,3 +207,15 @@ def test_zwidth_writes_its_files(tmp_path):
     assert doc["columns"]["wall_K"] == "N/m" and doc["T"] == pytest.approx(1e-3) and doc["b"] == 2.0
     assert doc["summary"]["pd"]["boundary"][0]["K_passive"] < 4000.0 * 1.2
     assert (out / "zwidth.png").stat().st_size > 10000
+
+
+def test_reproduce_has_the_zwidth_section(tmp_path):
+    from pspm import reproduce
+
+    lines = reproduce.zwidth_section(tmp_path)
+    text = "\n".join(lines)
+    assert "## The Z-width of a servo-rate wall" in text and (tmp_path / "zwidth" / "zwidth.png").is_file()
+    rows = [ln for ln in lines if ln.startswith("| +0.00 |")]
+    assert len(rows) == 1
+    cells = [c.strip() for c in rows[0].strip("|").split("|")]
+    assert float(cells[1]) == pytest.approx(4000.0, rel=0.05) and cells[2] == "4000"

@@ -7,6 +7,7 @@ the working directory or the package's checkout), it is run on every output too.
 """
 import importlib.util
 import json
+import math
 import os
 import subprocess
 import sys
@@ -668,17 +669,18 @@ def _show_compile(line):
     print(f" ({line})", end="", flush=True)
 
 
-def reproduce(out, *, seed=None, names=SCENARIOS, compare_names=None):
+def reproduce(out, *, seed=None, names=SCENARIOS, compare_names=None, zwidth=True):
     """Run the scenarios into ``out`` and write ``out/report.md``; True if every claim passes.
     ``compare_names``: the scenarios of the comparison section (None: ``COMPARE_SCENARIOS``; ()
-    none).  A step that must compile the simulation core says so in its progress line."""
+    none); ``zwidth``: the Z-width section (``zwidth_section``).  A step that must compile the
+    simulation core says so in its progress line."""
     from pspm.sim import jitcache
 
     with jitcache.showing(_show_compile):
-        return _reproduce(out, seed=seed, names=names, compare_names=compare_names)
+        return _reproduce(out, seed=seed, names=names, compare_names=compare_names, zwidth=zwidth)
 
 
-def _reproduce(out, *, seed, names, compare_names):
+def _reproduce(out, *, seed, names, compare_names, zwidth=True):
     from pspm.runner import run_scenario
 
     out = Path(out)
@@ -752,6 +754,8 @@ def _reproduce(out, *, seed, names, compare_names):
     for name in names:
         cfg = runs[name]["result"].config
         lines += [f"## `{name}`", "", cfg["description"], "", f"![{name}]({name}/figure.png)", ""]
+    if zwidth:
+        lines += zwidth_section(out)
     names_c = COMPARE_SCENARIOS if compare_names is None else tuple(compare_names)
     if names_c:
         lines += compare_section(out, seed=seed, names=names_c)
@@ -787,4 +791,46 @@ def compare_section(out, *, seed=None, names=COMPARE_SCENARIOS, overrides=()):
                   "Passive methods whose margin went below -1 uJ: " + (", ".join(passive) if passive else "none") + ".",
                   "", f"![compare {name}](compare/{name}/compare.png)", ""]
     lines += [legend_markdown(), ""]
+    return lines
+
+
+#: the Z-width section's methods (rkh, ``tdpa.kind = "rkh"``, left out: in this version its
+#: controller does not act in mode wall yet, its runs are the plain wall's)
+ZWIDTH_METHODS = ("pd", "pspm", "pspm-trusted")
+
+
+def zwidth_section(out):
+    """The Z-width of ``haptic-wall`` (``pspm zwidth``, a coarse grid and 5 bisection steps per B)
+    into ``out/zwidth/``, and the agreement of pd's boundary with the analytic bounds; returns its
+    Markdown lines.  Measured, not claims of the paper: it does not change ``reproduce``'s result."""
+    from pspm.api import zwidth
+    from pspm.sweep.zwidth import ZMETHODS
+
+    t0 = time.perf_counter()
+    print("[zwidth] haptic-wall ...", end="", flush=True)
+    zw = zwidth("haptic-wall", methods=ZWIDTH_METHODS, K=(1000.0, 16000.0, 5), B=(-1.5, 1.5, 5), refine=5)
+    zw.save(Path(out) / "zwidth")
+    print(f" {time.perf_counter() - t0:.1f} s")
+    b, T = zw.b, zw.T
+    lines = ["## The Z-width of a servo-rate wall (`pspm zwidth haptic-wall`)", "",
+             f"The device (b = {b:g} N s/m, 1/T = {1 / T:g} Hz, velocity `{zw.velocity}`) against a one-sided "
+             "wall in its own servo loop; a push in, a 1-20 Hz chirp of the hand in contact, a hold; K log-spaced "
+             "1000-16000 N/m, B from -1.5 to 1.5 N s/m, 5 bisection steps of the boundary per B. Methods: "
+             + "; ".join(f"`{m}`: {ZMETHODS[m].doc}" for m in ZWIDTH_METHODS) + ". (`rkh` is left out: in this "
+             "version its controller does not act in mode wall yet.)", "",
+             "| B [N s/m] | pd: largest passive K [N/m] | Colgate 2 (b - abs(B)) / T | agreement | 2 (b + B) / T | "
+             "pspm | pspm-trusted |", "|---|---|---|---|---|---|---|"]
+    s = zw.summary
+    fmt = lambda q: ("none" if math.isnan(q["K_passive"]) else
+                     f">= {q['K_passive']:.0f}" if math.isnan(q["K_active"]) else f"{q['K']:.0f}")
+    for q, qp, qt in zip(s["pd"]["boundary"], s["pspm"]["boundary"], s["pspm-trusted"]["boundary"], strict=True):
+        kc, ke = 2 * (b - abs(q["B"])) / T, 2 * (b + q["B"]) / T
+        agree = f"{100 * (q['K'] / kc - 1):+.1f} %" if kc > 0 and math.isfinite(q["K"]) else "-"
+        lines.append(f"| {q['B']:+.2f} | {fmt(q)} | {kc:.0f} | {agree} | {ke:.0f} | {fmt(qp)} | {fmt(qt)} |")
+    lines += ["", "For B <= 0, pd's boundary is Colgate's. For B > 0 it is the first-order b + B = K T / 2: "
+              "Colgate's |B| there is a worst case at the Nyquist rate (alternating samples, straight "
+              "between them) that a hand on an inertial device does not produce. PSPM's region beyond pd's is "
+              "paid from its reservoir (E0 = 10 mJ) unless it may count the device's damping "
+              "(`master.friction_trusted`); past it, PSPM gives way (the set-position follows the device).", "",
+              "![zwidth](zwidth/zwidth.png)", ""]
     return lines

@@ -298,7 +298,8 @@ def summarize(rows, *, b, T, velocity):
         Per method: ``boundary``, a list per B (ascending) of ``B``, ``K_passive``, ``K_active``,
         ``K`` (the bracket's geometric mean) [N/m], ``resolution`` (K_active / K_passive - 1),
         ``K_analytic`` [N/m], ``agreement_pct`` ((K - K_analytic) / K_analytic [%]),
-        ``K_stable`` (the largest K up to which every run is stable) and, at K_passive,
+        ``K_stable`` (the largest K up to which every run is stable), ``K_passive_stable``
+        (... passive and stable) and, at K_passive,
         ``K_displayed`` [N/m] and ``B_displayed`` [N s/m]; and ``K_displayed_max`` [N/m], the
         stiffest wall displayed by a passive and stable run (the Z-width in what the user feels).
     """
@@ -310,6 +311,7 @@ def summarize(rows, *, b, T, velocity):
         pas = np.array([r["passive"] for r in mine])
         stab = np.array([r["stable"] for r in mine])
         st = {bd.B: bd for bd in passive_boundary(K, B, stab)}
+        both = {bd.B: bd for bd in passive_boundary(K, B, pas & stab)}
         per_b = []
         for bd in passive_boundary(K, B, pas):
             ka = colgate_bound(b, bd.B, T, "exact" if velocity == "exact" else "backward")
@@ -317,7 +319,7 @@ def summarize(rows, *, b, T, velocity):
             per_b.append({"B": bd.B, "K_passive": bd.K_passive, "K_active": bd.K_active, "K": bd.K,
                           "resolution": bd.resolution, "K_analytic": ka,
                           "agreement_pct": agreement(bd.K, ka) if math.isfinite(bd.K) else math.nan,
-                          "K_stable": st[bd.B].K_passive,
+                          "K_stable": st[bd.B].K_passive, "K_passive_stable": both[bd.B].K_passive,
                           "K_displayed": at[0]["K_displayed"] if at else math.nan,
                           "B_displayed": at[0]["B_displayed"] if at else math.nan})
         good = [r["K_displayed"] for r in mine if r["passive"] and r["stable"] and math.isfinite(r["K_displayed"])]
