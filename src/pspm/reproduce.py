@@ -794,8 +794,8 @@ def compare_section(out, *, seed=None, names=COMPARE_SCENARIOS, overrides=()):
     return lines
 
 
-#: the Z-width section's methods (rkh, ``tdpa.kind = "rkh"``, left out: in this version its
-#: controller does not act in mode wall yet, its runs are the plain wall's)
+#: the Z-width section's methods (rkh, ``tdpa.kind = "rkh"``, left out: its windowed margin, with
+#: the storage ``pspm compare`` gives TDPA, flags walls the plain wall renders passively; unsettled)
 ZWIDTH_METHODS = ("pd", "pspm", "pspm-trusted")
 
 
@@ -816,8 +816,9 @@ def zwidth_section(out):
              f"The device (b = {b:g} N s/m, 1/T = {1 / T:g} Hz, velocity `{zw.velocity}`) against a one-sided "
              "wall in its own servo loop; a push in, a 1-20 Hz chirp of the hand in contact, a hold; K log-spaced "
              "1000-16000 N/m, B from -1.5 to 1.5 N s/m, 5 bisection steps of the boundary per B. Methods: "
-             + "; ".join(f"`{m}`: {ZMETHODS[m].doc}" for m in ZWIDTH_METHODS) + ". (`rkh` is left out: in this "
-             "version its controller does not act in mode wall yet.)", "",
+             + "; ".join(f"`{m}`: {ZMETHODS[m].doc}" for m in ZWIDTH_METHODS) + ". (`rkh` is left out: its windowed "
+             "margin, with the storage `pspm compare` gives TDPA, flags walls pd renders passively, e.g. at "
+             "K = 1414 N/m, B = 0; not settled.)", "",
              "| B [N s/m] | pd: largest passive K [N/m] | Colgate 2 (b - abs(B)) / T | agreement | 2 (b + B) / T | "
              "pspm | pspm-trusted |", "|---|---|---|---|---|---|---|"]
     s = zw.summary
