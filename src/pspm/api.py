@@ -578,6 +578,11 @@ class ZWidth:
     def boundary(self, method):
         """The largest passive stiffness per wall damping of ``method``.
 
+        Parameters
+        ----------
+        method : str
+            One of ``methods``.
+
         Returns
         -------
         list of (float, float)
@@ -592,6 +597,11 @@ class ZWidth:
     def plot(self, *, title=None):
         """The figure of ``zwidth.png`` (``pspm.plotting.plot_zwidth``).
 
+        Parameters
+        ----------
+        title : str, optional
+            Its title (default: the scenario, b, T and the velocity estimate).
+
         Returns
         -------
         matplotlib.figure.Figure
@@ -603,6 +613,13 @@ class ZWidth:
     def save(self, out, *, plot=True):
         """Write ``zwidth.csv`` (a row per run), ``zwidth.json`` (the summary, the columns' units,
         the config) and, with ``plot``, ``zwidth.png`` into ``out``.
+
+        Parameters
+        ----------
+        out : str or path
+            The directory (created).
+        plot : bool
+            Write zwidth.png.
 
         Returns
         -------
