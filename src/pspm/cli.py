@@ -1,5 +1,5 @@
-"""Command line: ``pspm list | run | compare | reproduce | bench | sweep [run|plot] | side | relay | teleop |
-keygen | devices | trace stats | export``, one parser tree (``_parser``).
+"""Command line: ``pspm list | run | compare | reproduce | bench | sweep [run|plot] | zwidth | side | relay |
+teleop | keygen | devices | trace stats | export``, one parser tree (``_parser``).
 
 Bad input (unknown scenario or key, wrong type, out-of-range value) prints one line
 ``pspm: error: ...`` and exits with 2 before anything is written; so does a missing optional
@@ -139,11 +139,15 @@ def _cmd_bench(a):
                   f"{r['parallel_efficiency']:.2f} (fan-out {r['fanout_efficiency']:.2f}, against the core alone "
                   f"{r['core_efficiency']:.2f})")
         return 0
-    res = bench(repeat=a.repeat, flood=not a.no_flood)
+    res = bench(repeat=a.repeat, flood=not a.no_flood, sim=not a.transport)
     if a.json:
         print(json.dumps(res))
     else:
         for name, r in res.items():
+            if name == "host":
+                print(f"{'host':<12} {r['date']}, {r['cpus']} CPUs, load average {r['load_before'][0]:.2f} before, "
+                      f"{r['load_after'][0]:.2f} after")
+                continue
             if name == "c_loop":
                 if "skipped" in r:
                     print(f"{'c loop':<12} skipped: {r['skipped']}")
@@ -167,11 +171,14 @@ def _cmd_bench(a):
                       f"each): {r['core_seconds']:.2f} s of core ({per} ms; goal < 2 s)")
                 continue
             if name == "flood":
-                q, f = r["quiet"], r["flooded"]
+                q, f, d = r["quiet"], r["flooded"], r["decoy"]
                 print(f"{'flood':<12} servo period p99 {1e3 * q['servo_period_p99']:.3f} ms quiet, "
                       f"{1e3 * f['servo_period_p99']:.3f} ms under {r['rate']:.0f} datagrams/s "
-                      f"({r['ratio']:.2f}x; goal <= 2x); deadline misses {q['deadline_misses']} / "
-                      f"{f['deadline_misses']}; flood datagrams read {f['flood_read']} of {r['flood_sent']}")
+                      f"({r['ratio']:.2f}x; goal <= 2x); {1e3 * d['servo_period_p99']:.3f} ms with the same flood "
+                      f"sent elsewhere (the flooder's cost to the host; the flood {r['ratio_decoy']:.2f}x of it); "
+                      f"deadline misses {q['deadline_misses']} / {d['deadline_misses']} / {f['deadline_misses']}; "
+                      f"flood datagrams read {f['flood_read']} of {r['flood_sent']}, genuine delivered "
+                      f"{f['ok']} of {f['packets_sent_genuine']}")
                 continue
             what = f" (MuJoCo VE, T_k = {1e3 * r['ve_T']:g} ms, with logs; goal >= 100x)" if "ve_T" in r else ""
             print(f"{name:<12} {r['simulated_seconds']:>7g} s simulated in {1e3 * r['core_seconds']:.1f} ms "
@@ -286,6 +293,35 @@ def _cmd_sweep_plot(a):
                                largest=a.largest)
     for path in plot_sweep(figures, Path(a.out) if a.out else Path(a.dir) / "maps", title=title):
         print(path)
+    return 0
+
+
+def _cmd_zwidth(a):
+    from pspm.api import zwidth
+    from pspm.scenarios import ConfigError
+    from pspm.sweep.zwidth import parse_methods, parse_range
+
+    if a.workers < 1:
+        raise ConfigError(f"--workers: must be >= 1, got {a.workers}")
+    if a.refine < 0:
+        raise ConfigError(f"--refine: must be >= 0, got {a.refine}")
+    methods = parse_methods(a.methods)
+    K = parse_range(a.K, "--K", log=True) if a.K else None
+    B = parse_range(a.B, "--B", log=False) if a.B else None
+    zw = zwidth(a.scenario, methods=methods, K=K, B=B, refine=a.refine, workers=a.workers, overrides=a.set,
+                excitation=a.excitation, progress=not a.no_progress)
+    zw.save(a.out, plot=not a.no_plot)
+    print(f"{zw.config['name']}: b = {zw.b:g} N s/m, T = {1e3 * zw.T:g} ms, velocity {zw.velocity}; "
+          f"largest passive K per B [N/m] (Colgate's 2 (b - |B|) / T in brackets)")
+    for m, s in zw.summary.items():
+        cells = []
+        for q in s["boundary"]:
+            k = "none" if math.isnan(q["K_passive"]) else (f">= {q['K_passive']:.0f}" if math.isnan(q["K_active"])
+                                                          else f"{q['K']:.0f}")
+            cells.append(f"B {q['B']:+.2g}: {k} ({q['K_analytic']:.0f})")
+        print(f"  {m:<13} " + "; ".join(cells))
+        print(f"  {'':<13} stiffest wall displayed by a passive, stable run: {s['K_displayed_max']:.0f} N/m")
+    print(f"-> {a.out}/zwidth.csv, zwidth.json" + ("" if a.no_plot else ", zwidth.png"))
     return 0
 
 
@@ -469,6 +505,9 @@ def _parser():
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("--repeat", type=int, default=5, help="timed repetitions (best is reported)")
     b.add_argument("--no-flood", action="store_true", help="skip the flood benchmark (two 4 s side runs)")
+    b.add_argument("--transport", action="store_true",
+                   help="only the transport's figures (loopback round trip, crypto, the flood unless --no-flood), "
+                   "with the date and the load average")
     b.add_argument("--lateness", action="store_true",
                    help="instead: a side's tick lateness (p50, p99, max) and deadline misses without and with "
                    "--realtime")
@@ -497,13 +536,35 @@ def _parser():
                            "(`pspm sweep [run] SPEC --out DIR`; `pspm sweep plot DIR` draws them)")
     ssub = sweep.add_subparsers(dest="sweep_cmd", required=True, metavar="{run,plot}")
     sw = ssub.add_parser("run", help="run a sweep (`pspm sweep SPEC ...` is short for `pspm sweep run SPEC ...`)")
-    sw.add_argument("spec", help="sweep SPEC: a TOML path or a shipped name (delay-gain, zwidth)")
+    sw.add_argument("spec", help="sweep SPEC: a TOML path or a shipped name (delay-gain, ve-wall)")
     sw.add_argument("--out", required=True, help="sweep directory (spec.json, rows/*.parquet)")
     sw.add_argument("--workers", type=int, default=None, help="local cluster processes (default: the cores)")
     sw.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="an existing Dask scheduler")
     sw.add_argument("--resume", action="store_true", help="run only the runs DIR does not hold yet")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     _sweep_plot_parser(ssub)
+    zw = sub.add_parser("zwidth", help="the Colgate-Brown Z-width of a servo-rate wall: a grid over wall.K x wall.B "
+                        "per method, passive and stable, the displayed stiffness and damping; DIR/zwidth.csv, .json, .png")
+    zw.add_argument("scenario", help="a mode = 'wall' scenario (name or TOML path), e.g. haptic-wall")
+    zw.add_argument("--out", required=True, help="output directory")
+    zw.add_argument("--methods", default="pd,pspm",
+                    help="comma-separated: pd, pspm, pspm-trusted (master.friction_trusted = master.friction), rkh "
+                    "(tdpa.kind = 'rkh'); default pd,pspm")
+    zw.add_argument("--workers", type=_int_arg("--workers"), default=1,
+                    help="1: in this process; > 1: a local Dask cluster of N processes (the sweep extra)")
+    zw.add_argument("--K", default=None, metavar="LO:HI:N",
+                    help="wall.K grid [N/m], log-spaced (default 0.25 to 4 x 2 b / T, 9 values)")
+    zw.add_argument("--B", default=None, metavar="LO:HI:N",
+                    help="wall.B grid [N s/m], linear, any sign (default -0.75 b to 0.75 b, 7 values; a negative lo as --B=-1.5:1.5:7)")
+    zw.add_argument("--refine", type=_int_arg("--refine"), default=6,
+                    help="bisection steps of the passive boundary at each B (default 6)")
+    zw.add_argument("--excitation", default="standard", choices=("standard", "scenario"),
+                    help="standard: push in, a 1-20 Hz chirp of the hand in contact, hold; scenario: the "
+                    "scenario's own operator phases")
+    zw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a config key for every point, e.g. master.velocity=exact")
+    zw.add_argument("--no-plot", action="store_true", help="do not write zwidth.png")
+    zw.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     k = sub.add_parser("keygen", help="write a fresh random pre-shared key to a new file (mode 0600)")
     k.add_argument("file", help="the key file to create (never overwritten)")
     sub.add_parser("devices", help="the device backends and whether each can run here")
@@ -561,7 +622,7 @@ def _sweep_plot_parser(ssub):
                    "time)")
     p.add_argument("--method", action="append", default=[], metavar="M", help="only these methods (repeatable)")
     p.add_argument("--largest", default=None, metavar="AXIS",
-                   help="instead: the largest AXIS value whose runs are all stable and passive (e.g. the Z-width)")
+                   help="instead: the largest AXIS value whose runs are all stable and passive (e.g. the stiffest VE wall)")
     p.add_argument("--out", default=None, help="figure directory (default: DIR/maps)")
     return p
 
@@ -598,7 +659,7 @@ def main(argv=None):
     cmd = "sweep-plot" if a.cmd == "sweep" and a.sweep_cmd == "plot" else a.cmd
     cmds = {"list": _cmd_list, "run": _cmd_run, "compare": _cmd_compare, "reproduce": _cmd_reproduce,
             "bench": _cmd_bench, "side": _cmd_side, "relay": _cmd_relay, "teleop": _cmd_teleop, "keygen": _cmd_keygen,
-            "sweep": _cmd_sweep, "sweep-plot": _cmd_sweep_plot, "export": _cmd_export, "devices": _cmd_devices,
+            "sweep": _cmd_sweep, "sweep-plot": _cmd_sweep_plot, "zwidth": _cmd_zwidth, "export": _cmd_export, "devices": _cmd_devices,
             "trace": _cmd_trace}
     try:
         code = cmds[cmd](a)
