@@ -424,10 +424,10 @@ class Comparison:
         pandas.DataFrame
             The columns of ``compare.csv`` [SI units].
         """
-        from pspm.analysis.compare import COLUMNS
+        from pspm.comparison import _columns
 
         pd = _pandas()
-        return pd.DataFrame([{c: r[c] for c, _, _ in COLUMNS} for r in self.rows]).set_index("method")
+        return pd.DataFrame([{c: r[c] for c, _, _ in _columns(self.rows)} for r in self.rows]).set_index("method")
 
     def plot(self, *, title=None):
         """The methods overlaid (``compare.png``): positions, the operator's force, storage.
@@ -471,7 +471,7 @@ class Comparison:
         c = self.config
         md = [f"# pspm compare: `{c['name']}`", "", c["description"], "",
               f"{c['duration']:g} s at {c['servo_rate']:g} Hz, seed {c['seed']}, the same channel realisation "
-              "for every method.", "", self.table(), "", legend_markdown(), ""]
+              "for every method.", "", self.table(), "", legend_markdown(self.rows), ""]
         if plot:
             self.plot().savefig(out / "compare.png", dpi=110)
             md += ["![compare](compare.png)", ""]
@@ -480,17 +480,20 @@ class Comparison:
 
 
 def compare(scenario, *, methods=None, seed=None, overrides=None, repeat=3, progress=None):
-    """Run one teleoperation scenario with several coupling methods on identical traces.
+    """Run one teleoperation scenario, or one servo-rate wall, with several coupling methods on
+    identical traces.
 
     Every method gets the same robots, gains, operator script, walls and channel realisation;
-    every config is validated before anything runs.
+    every config is validated before anything runs.  On a wall (``mode = "wall"``) the methods
+    that apply are ``pd`` (the plain wall), ``pspm`` and ``tdpa`` (run as ``tdpa.kind = "rkh"``,
+    labelled ``rkh`` in the rows), whose rows are ``pspm.analysis.compare.WALL_COLUMNS``.
 
     Parameters
     ----------
     scenario : str or path
-        A shipped scenario name or a TOML path (``mode = "teleop"``).
+        A shipped scenario name or a TOML path (``mode = "teleop"`` or ``"wall"``).
     methods : sequence of str, optional
-        Names of ``method_names()`` (default: all of them).
+        Names of ``method_names()`` (default: all of them; on a wall ``pd, pspm, tdpa``).
     seed : int, optional
         The network's seed, the same for every method.
     overrides : mapping or sequence, optional
@@ -509,15 +512,17 @@ def compare(scenario, *, methods=None, seed=None, overrides=None, repeat=3, prog
     Raises
     ------
     ConfigError
-        A bad scenario, method, key or value (one line), or a haptic-mode scenario.
+        A bad scenario, method, key or value (one line), a haptic-mode scenario, or a method that
+        does not apply to a wall.
     """
-    from pspm.comparison import DEFAULT_METHODS, parse_methods, resolve_methods, run_method
+    from pspm.comparison import default_methods, parse_methods, resolve_methods, run_method, scenario_mode
 
+    ov = _overrides(overrides)
     if methods is None:
-        methods = DEFAULT_METHODS
+        methods = default_methods(scenario_mode(scenario, ov, seed))
     else:
         methods = parse_methods(methods if isinstance(methods, str) else ",".join(methods), key="methods")
-    cfgs = resolve_methods(scenario, methods, _overrides(overrides), seed)
+    cfgs = resolve_methods(scenario, methods, ov, seed, key="methods")
     from pspm.sim import jitcache
     from pspm.sim.run import compiles_due
 

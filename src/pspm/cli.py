@@ -36,7 +36,7 @@ def _cmd_compare(a):
     from pspm.api import compare
     from pspm.comparison import parse_methods
 
-    methods = parse_methods(a.methods)
+    methods = None if a.methods is None else parse_methods(a.methods)      # None: the scenario's default
     t0 = [time.perf_counter()]
 
     def progress(m, res):
@@ -448,10 +448,11 @@ def _parser():
     r.add_argument("--no-plot", action="store_true", help="do not write figure.png")
     c = sub.add_parser("compare", help="one scenario with several coupling methods on identical traces: "
                        "DIR/METHOD/, compare.csv, compare.md, compare.png")
-    c.add_argument("scenario", help="scenario name (see `pspm list`) or path to a TOML file (teleoperation)")
+    c.add_argument("scenario", help="scenario name (see `pspm list`) or path to a TOML file (teleoperation, or a "
+                   "servo-rate wall: mode = 'wall', e.g. haptic-wall)")
     c.add_argument("--methods", default=None,
                    help="comma-separated coupling methods (those of pspm.coupling.METHODS, e.g. pspm,pd,tdpa; "
-                   "default all)")
+                   "default all; on a mode = 'wall' scenario pd,pspm,tdpa, tdpa as tdpa.kind = 'rkh')")
     c.add_argument("--out", required=True, help="output directory")
     c.add_argument("--seed", type=int, default=None, help="seed of the network's randomness (every method)")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",

@@ -16,10 +16,15 @@ from pathlib import Path
 
 from pspm.coupling import METHODS
 
-__all__ = ["DEFAULT_METHODS", "core_time", "legend_markdown", "method_metrics", "parse_methods", "resolve_methods",
+__all__ = ["DEFAULT_METHODS", "WALL_METHODS", "core_time", "default_methods", "legend_markdown", "method_metrics", "parse_methods", "resolve_methods",
            "run_method", "table_markdown", "write_table_csv"]
 #: every method of the registry, in its order
 DEFAULT_METHODS = tuple(METHODS)
+#: the methods that apply to a servo-rate wall (mode wall: one device, no network, no side 2): the
+#: plain wall, PSPM, and tdpa as Ryu, Kwon & Hannaford's PO/PC at the wall's port (labelled rkh)
+WALL_METHODS = ("pd", "pspm", "tdpa")
+#: keys a method gets on a wall before the user's (tdpa on a wall is RKH's)
+WALL_OVERRIDES = {"tdpa": (("tdpa.kind", "rkh"),)}
 
 
 def parse_methods(text, *, key="--methods"):
@@ -47,12 +52,36 @@ def _key(item):
     return (parse_override(item) if isinstance(item, str) else item)[0]
 
 
-def resolve_methods(scenario, methods, overrides=(), seed=None):
+def scenario_mode(scenario, overrides=(), seed=None):
+    """The ``mode`` of ``scenario`` with ``overrides`` (a method's own keys left out)."""
+    from pspm.coupling import METHOD_TABLES
+    from pspm.scenarios import resolve
+
+    ov = [item for item in overrides if _key(item).split(".", 1)[0] not in METHOD_TABLES]
+    return resolve(scenario, [*ov, ("pspm.allow_active", True)], seed=seed)["mode"]
+
+
+def default_methods(mode):
+    """The methods ``pspm compare`` runs when none are named: every method, on a wall
+    ``WALL_METHODS``."""
+    return WALL_METHODS if mode == "wall" else DEFAULT_METHODS
+
+
+def resolve_methods(scenario, methods, overrides=(), seed=None, *, key="--methods"):
     """{method: resolved config}: the scenario with the overrides, each method's own table keys
     routed to it alone (a key of a method not compared is an error) and the method's own
-    settings (``pd``: pspm.enabled = false) last."""
+    settings (``pd``: pspm.enabled = false) last.  On a wall (mode wall) only ``WALL_METHODS``
+    apply (another is a ``ConfigError`` naming ``key``), tdpa with ``tdpa.kind = "rkh"``."""
     from pspm.coupling import METHOD_TABLES
     from pspm.scenarios import ConfigError, resolve
+
+    wall = scenario_mode(scenario, overrides, seed) == "wall"
+    if wall:
+        for m in methods:
+            if m not in WALL_METHODS:
+                raise ConfigError(f"{key}: method {m!r} does not apply to mode 'wall' (a servo-rate wall: one device, "
+                                  f"no network, no side 2); allowed there: {', '.join(WALL_METHODS)} (tdpa as "
+                                  f"tdpa.kind = 'rkh')")
 
     owner = {}
     for item in overrides:
@@ -66,14 +95,11 @@ def resolve_methods(scenario, methods, overrides=(), seed=None):
     cfgs = {}
     for m in methods:
         ov = [item for item in overrides if owner.get(id(item), m) == m]
-        cfg = resolve(scenario, [*ov, *METHODS[m].overrides], seed=seed, method=m)
-        if cfg["mode"] == "wall":
-            raise ConfigError(f"mode: pspm compare runs teleoperation scenarios (mode = 'teleop'), got 'wall' for "
-                              f"method {m!r}; a wall runs with pspm run (pd, or pspm with pspm.enabled = true) and "
-                              f"pspm.simulate(cfg, method='tdpa') with tdpa.kind = 'rkh'")
-        if cfg["mode"] != "teleop":
-            raise ConfigError(f"mode: pspm compare runs teleoperation scenarios (mode = 'teleop'), got "
-                              f"{cfg['mode']!r}; haptic mode is PSPM's (pspm run)")
+        first = list(WALL_OVERRIDES.get(m, ())) if wall else []
+        cfg = resolve(scenario, [*first, *ov, *METHODS[m].overrides], seed=seed, method=m)
+        if cfg["mode"] not in ("teleop", "wall"):
+            raise ConfigError(f"mode: pspm compare runs teleoperation scenarios (mode = 'teleop') and servo-rate "
+                              f"walls (mode = 'wall'), got {cfg['mode']!r}; haptic mode is PSPM's (pspm run)")
         cfgs[m] = cfg
     return cfgs
 
@@ -83,6 +109,17 @@ def core_time(cfg, method, repeat=3):
     warm-up run: compile or cache load)."""
     from pspm.sim import engine, run
 
+    if cfg["mode"] == "wall":        # the wall's own driver: a fresh state each run (it mutates it)
+        from pspm.sim import wall
+
+        best = float("inf")
+        for i in range(max(1, repeat) + 1):
+            P, D = wall.build(cfg, method)
+            t0 = time.perf_counter()
+            wall.wall_ticks(P, D, False)
+            if i:                    # the first: compile or cache load
+                best = min(best, time.perf_counter() - t0)
+        return best
     args, _ = run.prepare(cfg, method)
     engine.run_loop(*args, False)
     best = float("inf")
@@ -106,10 +143,10 @@ def method_metrics(res, core_seconds=None):
     its comparison row, its core time [s] (None: not timed), the network's statistics, the
     saturated ticks, and PSPM's metrics (pspm, pd) or the method's own totals."""
     from pspm.analysis import compute_metrics
-    from pspm.analysis.compare import compare_metrics
+    from pspm.analysis.compare import compare_metrics, wall_compare_metrics
 
     cost = None if core_seconds is None else 1e6 * core_seconds / len(res.t)
-    row = compare_metrics(res, cost_per_tick_us=cost)
+    row = (wall_compare_metrics if res.config["mode"] == "wall" else compare_metrics)(res, cost_per_tick_us=cost)
     metrics = {"compare": row, "core_seconds": core_seconds, "network": res.network,
                "saturated_ticks1": res.saturated_ticks[0], "saturated_ticks2": res.saturated_ticks[1]}
     if res.method in ("pspm", "pd"):
@@ -132,11 +169,18 @@ def _fmt(v, unit):
     return f"{v * scale[0]:.3g}"
 
 
-def table_markdown(rows, *, title=None):
-    """A Markdown table of the rows (``analysis.compare.COLUMNS``) with display units."""
-    from pspm.analysis.compare import COLUMNS
+def _columns(rows):
+    """The columns of ``rows``: ``analysis.compare.WALL_COLUMNS`` for a wall's, else ``COLUMNS``."""
+    from pspm.analysis.compare import COLUMNS, WALL_COLUMNS
 
-    disp = {"m": "mm", "J": "mJ", "us": "us", "s": "s", "N": "N", "": ""}
+    return WALL_COLUMNS if rows and "wall_penetration_max" in rows[0] else COLUMNS
+
+
+def table_markdown(rows, *, title=None):
+    """A Markdown table of the rows (``analysis.compare.COLUMNS``, a wall's ``WALL_COLUMNS``) with
+    display units."""
+    COLUMNS = _columns(rows)
+    disp = {"m": "mm", "J": "mJ", "us": "us", "s": "s", "N": "N", "N/m": "N/m", "N s/m": "N s/m", "": ""}
     head = [c if not u else f"{c} [{disp[u]}]" for c, u, _ in COLUMNS]
     lines = [f"### {title}", ""] if title else []
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -156,12 +200,12 @@ def _csv_value(v):
 
 
 def write_table_csv(path, rows):
-    """``compare.csv``: a header of ``analysis.compare.COLUMNS`` (SI units), a row per method
-    (empty: undefined)."""
+    """``compare.csv``: a header of ``analysis.compare.COLUMNS`` (a wall's ``WALL_COLUMNS``; SI
+    units), a row per method (empty: undefined)."""
     import csv
     import os
 
-    from pspm.analysis.compare import COLUMNS
+    COLUMNS = _columns(rows)
 
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
@@ -173,8 +217,9 @@ def write_table_csv(path, rows):
     os.replace(tmp, path)
 
 
-def legend_markdown():
-    """The Markdown list of the comparison's columns, each with its unit and meaning."""
-    from pspm.analysis.compare import COLUMNS
+def legend_markdown(rows=None):
+    """The Markdown list of the comparison's columns (those of ``rows``: a wall's, or by default
+    teleoperation's), each with its unit and meaning."""
+    COLUMNS = _columns(rows)
 
     return "\n".join(f"- `{c}`" + (f" [{u}]" if u else "") + f": {doc}" for c, u, doc in COLUMNS[1:])

@@ -85,7 +85,12 @@ def delivered_work(res, s):
 
 
 def passivity(res):
-    """(V, W): stored energy and port work [J] per tick (see ``COLUMNS``)."""
+    """(V, W): stored energy and port work [J] per tick (see ``COLUMNS``); a wall's, whatever the
+    method, are ``analysis.metrics.passivity_series``' (rkh: with its PC's bank)."""
+    if res.config["mode"] == "wall":
+        from pspm.analysis.metrics import passivity_series
+
+        return passivity_series(res)
     sv = res.servo
     V = sv["ke"].sum(axis=0) + sv["S"].sum(axis=0) + in_flight(res)
     return V, sv["W"].sum(axis=0)
@@ -163,7 +168,12 @@ def mechanism_energy(res):
 def windowed_margin(res, V, W):
     """Minus the largest energy made over a window [J] (``analysis.metrics.windowed_excess``):
     PSPM and pd credit the held dissipation each side booked since its last event; TDPA, wave
-    and tank book every tick into their storage S, so nothing is pending."""
+    and tank book every tick into their storage S, so nothing is pending.  A wall's is
+    ``analysis.metrics.windowed_passivity``'s, whatever the method."""
+    if res.config["mode"] == "wall":
+        from pspm.analysis.metrics import windowed_passivity
+
+        return windowed_passivity(res, V, W)["passivity_margin_windowed"]
     credit = 0.0
     if method_name(res) in ("pspm", "pd"):
         credit = sum(pending_credit(res, s) for s in (0, 1))
@@ -200,5 +210,73 @@ def compare_metrics(res, *, cost_per_tick_us=None):
         "tail_peak_to_peak": fin(pp),
         "chatter_rms": fin(chatter(applied_force(res, 0)[:, 0], 1.0 / cfg["servo_rate"])),
         "mechanism_energy": fin(mechanism_energy(res)),
+        "cost_per_tick_us": fin(cost_per_tick_us),
+    }
+
+
+#: (column, unit, meaning) of the comparison table on a servo-rate wall (mode wall)
+WALL_COLUMNS = (
+    ("method", "", "the wall's method: pd (the plain wall), pspm (the wall as PSPM's set-position), rkh (tdpa.kind = "
+     "'rkh': Ryu, Kwon & Hannaford's passivity observer and controller at the wall's port)"),
+    ("passive", "", "yes: the windowed margin >= -(passivity_tolerance + damper_memory), as pspm zwidth judges"),
+    ("passivity_margin_windowed", "J", "minus the largest energy made over a window, the run's own storage "
+     "(analysis.metrics.windowed_passivity; rkh: with the PC's bank, analysis.metrics.pc_bank)"),
+    ("passivity_tolerance", "J", "round-off allowance of the margin"),
+    ("damper_memory", "J", "one tick of the wall damper's work, which pspm zwidth also allows (analysis.zwidth)"),
+    ("wall_penetration_max", "m", "deepest penetration of the device into the wall (true position)"),
+    ("wall_penetration_final", "m", "penetration at the end of the run (0: out of contact)"),
+    ("wall_ybar_past_max", "m", "how far the set-position went past the wall (PSPM giving way; 0 for pd, rkh)"),
+    ("K_displayed", "N/m", "stiffness the device displays: least squares of the wall force on penetration and "
+     "velocity in contact (analysis.zwidth.fit_displayed)"),
+    ("B_displayed", "N s/m", "damping of the same fit (b + B_displayed < 0: the device and wall together active)"),
+    ("fit_r2", "", "R^2 of that fit"),
+    ("energy_final", "J", "PSPM: the reservoir E at the end; rkh: the observer's energy E_obs at the end; pd: -"),
+    ("energy_min", "J", "PSPM: the reservoir's minimum; rkh: E_obs's minimum (>= 0: the PC held it); pd: -"),
+    ("mechanism_energy", "J", "how hard the passivity mechanism worked (PSPM: the jump energy it withheld and the "
+     "overflow; rkh: what the PC's damper took, sum alpha v^2 T)"),
+    ("chatter_rms", "N", "RMS above 10 Hz of the force the actuator applies"),
+    ("saturated_ticks", "", "servo ticks at which the actuator saturated"),
+    ("cost_per_tick_us", "us", "core time per servo tick, best of the timed runs"),
+)
+
+
+def wall_compare_metrics(res, *, cost_per_tick_us=None):
+    """The row of the comparison table for one wall run (``WALL_COLUMNS``), JSON-ready (None:
+    undefined).  The passivity numbers are the run's own (``analysis.compute_metrics``)."""
+    from pspm.analysis import compute_metrics
+    from pspm.analysis.zwidth import damper_memory, fit_displayed, wall_series
+
+    cfg = res.config
+    m = compute_metrics(res)
+    t, p, f = wall_series(res)
+    fit = fit_displayed(t, p, f)
+    name = method_name(res)
+    fin = lambda v: None if v is None or not math.isfinite(v) else float(v)
+    if name == "tdpa":
+        eo = res.method_log["table"]["E_obs"]
+        e_final, e_min = float(eo[-1]), float(eo.min())
+    elif name == "pspm":
+        e_final, e_min = float(res.servo["E"][0][-1]), float(res.servo["E"][0].min())
+    else:
+        e_final = e_min = None
+    mem = damper_memory(res)
+    margin, tol = m["passivity_margin_windowed"], m["passivity_tolerance"]
+    return {
+        "method": "rkh" if name == "tdpa" else name,
+        "passive": "yes" if math.isfinite(margin) and margin >= -(tol + mem) else "no",
+        "passivity_margin_windowed": fin(margin),
+        "passivity_tolerance": fin(tol),
+        "damper_memory": fin(mem),
+        "wall_penetration_max": fin(m["wall_penetration_max"]),
+        "wall_penetration_final": fin(max(float(p[-1]), 0.0)),
+        "wall_ybar_past_max": fin(m["wall_ybar_past_max"]),
+        "K_displayed": fin(fit.K),
+        "B_displayed": fin(fit.B),
+        "fit_r2": fin(fit.r2),
+        "energy_final": e_final,
+        "energy_min": e_min,
+        "mechanism_energy": fin(mechanism_energy(res)),
+        "chatter_rms": fin(chatter(applied_force(res, 0)[:, 0], 1.0 / cfg["servo_rate"])),
+        "saturated_ticks": int(res.saturated_ticks[0]),
         "cost_per_tick_us": fin(cost_per_tick_us),
     }
