@@ -67,3 +67,50 @@ def test_rkh_is_a_wall_mode_method_only():
     cfg = resolve("haptic-wall", [("tdpa.kind", "rkh")], method="tdpa")
     assert cfg["tdpa"]["kind"] == "rkh"
     assert "kind" not in resolve("contact", [], method="tdpa")["tdpa"]
+
+
+def zrun(method, K):
+    """A Z-width point (``pspm zwidth``'s standard excitation) of haptic-wall at wall.K = K, B = 0."""
+    from pspm.sweep.methods import METHODS as SWEEP
+    from pspm.sweep.zwidth import T_END, standard_excitation
+
+    ov = [("wall.K", K), ("pspm.allow_active", True), ("operator.phases", standard_excitation(0.0, 1)),
+          ("duration", T_END)]
+    if method == "tdpa":
+        ov.append(("tdpa.kind", "rkh"))
+    res = simulate(resolve("haptic-wall", ov, method=method), method)
+    return res, SWEEP[method].metrics(res)
+
+
+@pytest.mark.parametrize("K", [1414.0, 2000.0, 3800.0])
+def test_rkh_is_as_passive_as_the_plain_wall_below_colgates_bound(K):
+    """Below K = 2 b / T = 4000 N/m the plain wall is passive; RKH's PC only adds its damper, whose
+    backward-difference sample pushes along the motion at a reversal (it gives back part of what
+    it took): with what it took stored (``metrics.pc_bank``) its margin is >= pd's on every window
+    (it flagged 32-540 nJ over single ticks before, K = 1414 .. 3800 N/m), and E_obs >= 0."""
+    from pspm.analysis.metrics import pc_bank
+
+    pd, mp = zrun("pd", K)
+    rkh, mr = zrun("tdpa", K)
+    tol = mr["passivity_tolerance"]
+    assert mp["passivity_margin_windowed"] >= -mp["passivity_tolerance"]
+    assert mr["passivity_margin_windowed"] >= -tol
+    assert rkh.method_log["totals"]["pc_ticks"][0] > 0          # the PC acted
+    eo = rkh.method_log["table"]["E_obs"]
+    assert eo.min() >= -1e-15 * max(1.0, np.abs(eo).max())
+    assert pc_bank(rkh).min() >= -tol
+    assert compute_metrics(rkh)["passivity_margin_windowed"] == mr["passivity_margin_windowed"]
+
+
+def test_a_pc_that_gives_back_more_than_it_took_is_caught():
+    """The bank below 0 is energy made since t = 0: a controller whose damper pushed along the
+    motion (its force logged as taken by a damper of the opposite sign) must read NOT passive;
+    and without the bank the margin flags the reversals of a correct PC (the old storage)."""
+    from pspm.analysis import metrics
+
+    rkh, _ = zrun("tdpa", 2000.0)
+    tol = metrics.windowed_passivity(rkh)["passivity_tolerance"]
+    assert metrics.windowed_passivity(rkh)["passivity_margin_windowed"] >= -tol
+    rkh.method_log["table"]["alpha"] = -rkh.method_log["table"]["alpha"]     # the same force, a damper reversed
+    assert metrics.pc_bank(rkh).min() < -1e-6
+    assert metrics.windowed_passivity(rkh)["passivity_margin_windowed"] < -1e-6

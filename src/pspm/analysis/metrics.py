@@ -42,6 +42,34 @@ def port_work(res, s):
     return np.concatenate([[0.0], np.cumsum(0.5 * (P[1:] + P[:-1]) * np.diff(res.t))])
 
 
+def rkh_wall(res):
+    """True for a wall run of RKH's PO/PC (mode wall, ``tdpa``, ``coupling.rkh``)."""
+    return res.config["mode"] == "wall" and res.method == "tdpa"
+
+
+def pc_bank(res):
+    """Mode wall with RKH's PO/PC: the energy its controller's damper has taken so far, per servo
+    row [J] (0 at t = 0): -sum over the ticks done of (u - u_plain) . dx, u the force applied,
+    u_plain the plain wall's force alone (the command less the PC's -alpha v^, clipped as the
+    actuator clips), dx the device's true motion over the tick.
+
+    Part of the wall's storage for rkh (``passivity_series``).  The PC's damper -alpha v^ with a
+    backward-difference v^ is not dissipative tick by tick: at a reversal of the motion it pushes
+    along it (a single tick of 32 nJ on ``haptic-wall`` at K = 1414 N/m, Colgate's |B| term with
+    B = alpha ~ 65 N s/m), giving back part of what it took the tick before.  Over the run it
+    only takes (the bank stays >= 0: E_obs >= 0 holds it), so with the bank stored the rkh wall is
+    exactly pd's energy balance on rkh's trajectory (passive where Colgate's bound holds) and
+    what the PC does shows only as the bank going below 0 (``windowed_passivity``)."""
+    sv, cfg = res.servo, res.config
+    lim = float(cfg["master"]["force_limit"])
+    tau = sv["tau"][0]
+    al = res.method_log["table"]["alpha"]
+    u = np.clip(tau, -lim, lim)
+    u_plain = np.clip(tau + al[:, None] * sv["vr"][0], -lim, lim)
+    w = -((u - u_plain)[:-1] * np.diff(sv["x"][0], axis=0)).sum(axis=1)
+    return np.concatenate([[0.0], np.cumsum(w)])
+
+
 def passivity_series(res):
     """Stored energy V(t) [J] and port work W(t) [J] on the servo samples.
 
@@ -55,6 +83,8 @@ def passivity_series(res):
     sv, cfg = res.servo, res.config
     n = cfg["dof"]
     V = energy_in_flight(res)
+    if rkh_wall(res):       # the PC's damper: what it took is stored, for it may give some back (``pc_bank``)
+        V = V + pc_bank(res)
     W = np.zeros(len(res.t))
     sides = (0,) if res.ve is not None else (0, 1)
     for s in sides:
@@ -98,7 +128,7 @@ def pending_credit(res, s):
     side = ("master", "slave")[s]
     n = cfg["dof"]
     K = _K(cfg, side, n)
-    if sv.get("tau") is None:
+    if sv.get("tau") is None or rkh_wall(res):      # rkh's wall harvests nothing (no events)
         return np.zeros(len(res.t))
     x = sv["xr"][s] if sv.get("xr") is not None else sv["x"][s]
     yb = sv["ybar"][s]
@@ -235,6 +265,11 @@ def windowed_passivity(res, V=None, W=None):
         credit[0] = credit[0] + velocity_memory(res)
     pair = sum(credit.values()) + (ve_pending(res) if res.ve is not None else 0.0)
     ex, i1, i2 = windowed_excess(V - W, pair)
+    if rkh_wall(res):       # the bank below 0: the PC gave back more than it took (energy made since t = 0)
+        bank = pc_bank(res)
+        j = int(np.argmin(bank))
+        if -bank[j] > ex:
+            ex, i1, i2 = float(-bank[j]), 0, j
     out = {"passivity_margin_windowed": -ex, "passivity_window": [float(res.t[i1]), float(res.t[i2])],
            "passivity_tolerance": round_off(res, V, W)}
     for s in sides:
