@@ -794,9 +794,8 @@ def compare_section(out, *, seed=None, names=COMPARE_SCENARIOS, overrides=()):
     return lines
 
 
-#: the Z-width section's methods (rkh, ``tdpa.kind = "rkh"``, left out: its windowed margin, with
-#: the storage ``pspm compare`` gives TDPA, flags walls the plain wall renders passively; unsettled)
-ZWIDTH_METHODS = ("pd", "pspm", "pspm-trusted")
+#: the Z-width section's methods
+ZWIDTH_METHODS = ("pd", "pspm", "pspm-trusted", "rkh")
 
 
 def zwidth_section(out):
@@ -816,18 +815,17 @@ def zwidth_section(out):
              f"The device (b = {b:g} N s/m, 1/T = {1 / T:g} Hz, velocity `{zw.velocity}`) against a one-sided "
              "wall in its own servo loop; a push in, a 1-20 Hz chirp of the hand in contact, a hold; K log-spaced "
              "1000-16000 N/m, B from -1.5 to 1.5 N s/m, 5 bisection steps of the boundary per B. Methods: "
-             + "; ".join(f"`{m}`: {ZMETHODS[m].doc}" for m in ZWIDTH_METHODS) + ". (`rkh` is left out: its windowed "
-             "margin, with the storage `pspm compare` gives TDPA, flags walls pd renders passively, e.g. at "
-             "K = 1414 N/m, B = 0; not settled.)", "",
+             + "; ".join(f"`{m}`: {ZMETHODS[m].doc}" for m in ZWIDTH_METHODS) + ".", "",
              "| B [N s/m] | pd: largest passive K [N/m] | Colgate 2 (b - abs(B)) / T | agreement | 2 (b + B) / T | "
-             "pspm | pspm-trusted |", "|---|---|---|---|---|---|---|"]
+             "pspm | pspm-trusted | rkh |", "|---|---|---|---|---|---|---|---|"]
     s = zw.summary
     fmt = lambda q: ("none" if math.isnan(q["K_passive"]) else
                      f">= {q['K_passive']:.0f}" if math.isnan(q["K_active"]) else f"{q['K']:.0f}")
-    for q, qp, qt in zip(s["pd"]["boundary"], s["pspm"]["boundary"], s["pspm-trusted"]["boundary"], strict=True):
+    for q, qp, qt, qr in zip(s["pd"]["boundary"], s["pspm"]["boundary"], s["pspm-trusted"]["boundary"],
+                             s["rkh"]["boundary"], strict=True):
         kc, ke = 2 * (b - abs(q["B"])) / T, 2 * (b + q["B"]) / T
         agree = f"{100 * (q['K'] / kc - 1):+.1f} %" if kc > 0 and math.isfinite(q["K"]) else "-"
-        lines.append(f"| {q['B']:+.2f} | {fmt(q)} | {kc:.0f} | {agree} | {ke:.0f} | {fmt(qp)} | {fmt(qt)} |")
+        lines.append(f"| {q['B']:+.2f} | {fmt(q)} | {kc:.0f} | {agree} | {ke:.0f} | {fmt(qp)} | {fmt(qt)} | {fmt(qr)} |")
     lines += ["", "For B <= 0, pd's boundary is Colgate's. For B > 0 it is the first-order b + B = K T / 2: "
               "Colgate's |B| there is a worst case at the Nyquist rate (alternating samples, straight "
               "between them) that a hand on an inertial device does not produce. PSPM's region beyond pd's is "
