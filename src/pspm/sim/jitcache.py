@@ -21,7 +21,7 @@ import sys
 #: machine, load 3-4.6): a process's first loop specialisation (``contact`` with pspm: 56 s;
 #: ``haptic-push`` 64 s; tdpa alone 34 s), each further method's (``compare-after``: 63 s for
 #: three), the haptic device's chunks of a MuJoCo scene (``mj-wall``: 32 s)
-SECONDS = {"loop": 55, "method": 21, "device": 30}
+SECONDS = {"loop": 40, "method": 15, "device": 35}
 
 #: the words of the notice (``announce``), without the estimate
 WORDS = "compiling the simulation core for this machine, once"
