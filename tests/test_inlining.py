@@ -3,7 +3,7 @@
 their own; the callers' results are unchanged (``test_pspm_identical``).  Guards the compile time
 (issue 22) against a numba upgrade or a decorator that loses ``INTERNAL``."""
 import numpy as np
-from numba import njit
+from numba import njit, typeof
 
 from pspm.core import inlining
 from pspm.coupling import pspm as m_pspm
@@ -30,7 +30,9 @@ def test_a_hook_is_lean_and_its_caller_runs_it():
     _drive(md, P, S, 1, r)
     # the hook ran inside its caller's machine code: Algorithm 1, line 1, ybar(0) = x(0)
     assert np.any(S.vec[1] == 0.0123)
-    (cres,) = m_pspm.init.overloads.values()
+    # the hook's compiled version for these arguments (other tests compile others)
+    sig = tuple(typeof(a) for a in (md, P, S, 1, r))
+    cres = m_pspm.init.overloads[sig]
     lib = cres.library
     assert getattr(lib, "_pspm_lean", False)
     # no machine code of its own: its symbol is not in numba's execution engine
@@ -46,5 +48,5 @@ def test_a_function_called_from_python_is_not_lean():
 
     out = np.zeros(1)
     core.project(np.array([1.0]), np.array([0.0]), np.array([1.0]), 0.5, out)
-    (cres,) = core.project.overloads.values()
-    assert not getattr(cres.library, "_pspm_lean", False)
+    assert core.project.overloads
+    assert not any(getattr(c.library, "_pspm_lean", False) for c in core.project.overloads.values())
