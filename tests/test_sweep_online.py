@@ -215,4 +215,4 @@ def test_sweep_runs_every_compare_method_and_routes_their_tables():
 def test_row_metrics_declare_their_folded_form_consistently():
     for name, m in ROW_METRICS.items():
         assert (name in ONLINE) == (m.folded is not None)
-    assert set(CRITERIA) == {"band", "hold", "passive_tol"}
+    assert set(CRITERIA) == {"band", "hold", "passive_tol", "wall_band"}
