@@ -348,7 +348,7 @@ def _peer_socket(port):
 
 
 def flood_run(seconds=4.0, rate=0.0, scenario="teleop-demo", workdir=None, realtime=False, kind="mixed",
-              decoy=False):
+              decoy=False, pin=False):
     """One ``pspm side slave`` process for ``seconds`` with this process as its master (a key
     holder: the handshake, then a packet every period), and, with ``rate`` > 0, a flood from the
     master's own address at ``rate`` datagrams per second: ``kind`` "mixed", a third each of
@@ -358,7 +358,9 @@ def flood_run(seconds=4.0, rate=0.0, scenario="teleop-demo", workdir=None, realt
     the traffic would), half far ahead.  ``decoy``: the same flood made and sent, but to a socket
     of this process that never reads it, not to the side (the host bears the flooder and the
     kernel's work; the side reads nothing of it): the control that tells the side's own cost of
-    a flood from the host's.  ``realtime``: the side runs with ``--realtime``.  Returns
+    a flood from the host's.  ``realtime``: the side runs with ``--realtime``.  ``pin``: the side
+    runs on CPU 0 and this process (the master and the flooder) on CPU 1, as a flood from another
+    host would leave the side's core to it (Linux; needs two CPUs).  Returns
     the side's servo period and tick lateness percentiles, deadline misses, receive counts and
     what ``--realtime`` was granted."""
     import json
@@ -389,7 +391,11 @@ def flood_run(seconds=4.0, rate=0.0, scenario="teleop-demo", workdir=None, realt
         sock = _peer_socket(peer_port)
         sink = _peer_socket(0) if decoy else None        # the decoy's flood goes there, unread
         flood_to = sink.getsockname() if decoy else ("127.0.0.1", port)
-        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        own = os.sched_getaffinity(0) if pin else None
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                preexec_fn=(lambda: os.sched_setaffinity(0, {0})) if pin else None)
+        if pin:
+            os.sched_setaffinity(0, {1})
         t = Transport(key, initiator=True, prologue=wire.prologue(cfg), dof=cfg["dof"])
         to = ("127.0.0.1", port)
         sent_flood, sent_genuine, genuine, hdr = 0, 0, None, None
@@ -446,6 +452,8 @@ def flood_run(seconds=4.0, rate=0.0, scenario="teleop-demo", workdir=None, realt
                 time.sleep(max(0.0, next_t - time.monotonic()))
             proc.wait(timeout=60)
         finally:
+            if own is not None:
+                os.sched_setaffinity(0, own)
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
@@ -460,7 +468,7 @@ def flood_run(seconds=4.0, rate=0.0, scenario="teleop-demo", workdir=None, realt
             "flood_read": sum(dec[r] for r in wire.REASONS), "decode": dec,
             "flood_sent": sent_flood, "receive_budget_hits": m["receive_budget_hits"],
             "tick_lateness_p50": m["tick_lateness_p50"], "tick_lateness_p99": m["tick_lateness_p99"],
-            "tick_lateness_max": m["tick_lateness_max"], "realtime": m["realtime"]}
+            "tick_lateness_max": m["tick_lateness_max"], "realtime": m["realtime"], "pinned": bool(pin)}
 
 
 def lateness_bench(seconds=10.0, pairs=2):
@@ -485,16 +493,24 @@ def lateness_bench(seconds=10.0, pairs=2):
     return {"seconds": seconds, **runs, "granted": runs["realtime"][-1]["realtime"], "summary": summary}
 
 
-def flood_bench(seconds=4.0, rate=20000.0, kind="mixed"):
+def flood_bench(seconds=4.0, rate=20000.0, kind="mixed", pin=None):
     """Tick lateness of a side under a bounded loopback flood: ``flood_run`` quiet, then the
     decoy (the same flood sent elsewhere: what the flooder costs the host), then at ``rate``
     datagrams per second of ``kind`` to the side.  The goal: the servo period p99 under the
     flood within 2x of the quiet one (``ratio``); ``ratio_decoy`` is the flood's p99 over the
-    decoy's, the side's own share (on 2 cores the flooder's share dominates)."""
-    quiet = flood_run(seconds, 0.0)
-    decoy = flood_run(seconds, rate, kind=kind, decoy=True)
-    flooded = flood_run(seconds, rate, kind=kind)
-    return {"seconds": seconds, "rate": rate, "quiet": quiet, "decoy": decoy, "flooded": flooded,
+    decoy's, the side's own share (on 2 cores the flooder's share dominates).  ``pin`` (None: when
+    the host has two CPUs or more, Linux): the three runs with the side on CPU 0 and the flooder on
+    CPU 1 (``flood_run``), the flooder's work kept off the side's core as from another host; the
+    result says ``pinned``."""
+    import os
+
+    if pin is None:
+        pin = hasattr(os, "sched_setaffinity") and len(os.sched_getaffinity(0)) >= 2 and \
+            {0, 1} <= os.sched_getaffinity(0)
+    quiet = flood_run(seconds, 0.0, pin=pin)
+    decoy = flood_run(seconds, rate, kind=kind, decoy=True, pin=pin)
+    flooded = flood_run(seconds, rate, kind=kind, pin=pin)
+    return {"seconds": seconds, "rate": rate, "pinned": bool(pin), "quiet": quiet, "decoy": decoy, "flooded": flooded,
             "flood_sent": flooded["flood_sent"], "ratio": flooded["servo_period_p99"] / quiet["servo_period_p99"],
             "ratio_decoy": flooded["servo_period_p99"] / decoy["servo_period_p99"]}
 

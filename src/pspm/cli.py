@@ -178,7 +178,8 @@ def _cmd_bench(a):
                       f"sent elsewhere (the flooder's cost to the host; the flood {r['ratio_decoy']:.2f}x of it); "
                       f"deadline misses {q['deadline_misses']} / {d['deadline_misses']} / {f['deadline_misses']}; "
                       f"flood datagrams read {f['flood_read']} of {r['flood_sent']}, genuine delivered "
-                      f"{f['ok']} of {f['packets_sent_genuine']}")
+                      f"{f['ok']} of {f['packets_sent_genuine']}"
+                      + ("; side on CPU 0, flooder on CPU 1" if r.get("pinned") else ""))
                 continue
             what = f" (MuJoCo VE, T_k = {1e3 * r['ve_T']:g} ms, with logs; goal >= 100x)" if "ve_T" in r else ""
             print(f"{name:<12} {r['simulated_seconds']:>7g} s simulated in {1e3 * r['core_seconds']:.1f} ms "
