@@ -219,3 +219,20 @@ def test_reproduce_has_the_zwidth_section(tmp_path):
     assert len(rows) == 1
     cells = [c.strip() for c in rows[0].strip("|").split("|")]
     assert float(cells[1]) == pytest.approx(4000.0, rel=0.05) and cells[2] == "4000"
+
+
+def test_zwidth_on_the_dask_engine_gives_the_serial_rows():
+    """``workers`` > 1: the same points on the sweep's local Dask cluster, the same rows."""
+    pytest.importorskip("dask.distributed")
+    from pspm.api import zwidth
+
+    kw = dict(methods=("pd",), K=(2000.0, 8000.0, 3), B=(0.0, 0.0, 1), refine=1)
+    serial = zwidth("haptic-wall", workers=1, **kw)
+    dask = zwidth("haptic-wall", workers=2, **kw)
+    key = lambda r: (r["method"], r["wall_K"], r["wall_B"])
+    a, b = sorted(serial.rows, key=key), sorted(dask.rows, key=key)
+    assert len(a) == len(b) == 4                     # 3 grid points and one bisection step
+    for ra, rb in zip(a, b, strict=True):
+        assert key(ra) == key(rb) and ra["passive"] == rb["passive"]
+        assert ra["margin"] == rb["margin"] and ra["K_displayed"] == rb["K_displayed"]
+    assert serial.summary["pd"]["boundary"][0]["K"] == dask.summary["pd"]["boundary"][0]["K"]
