@@ -276,3 +276,35 @@ def phase_advance(t, ph, ph_t1, ph_kind, ph_target, ph_amp, ph_freq, t0, start, 
         t0 = ph_t1[ph]
         ph += 1
     return ph, t0
+
+
+@njit(cache=True, error_model="numpy")
+def hand_tick(t, ph, t0, ph_t1, ph_kind, ph_target, ph_amp, ph_freq, ph_force, start, x, dt, xh, vh, xh_sub,
+              vh_sub, memo, push):
+    """The operator at servo tick t [s] of a device's own loop (``sim.device``, ``sim.wall``).
+
+    Advances the phase table (``phase_advance``: phase ``ph`` started at ``t0`` [s] from
+    ``start``), fills the hand at the tick ``xh, vh`` (n,) [m, m/s], and through it ``xh_sub,
+    vh_sub`` at the substeps' midpoints of ``dt`` [s] while grasped (``hand_over_tick``), and the
+    open-loop ``push`` (n,) [N] of a push phase (0 otherwise).  ``x`` (n,) [m]: the device, where a
+    phase after a release starts.
+
+    Returns
+    -------
+    ph : int
+        The phase at t.
+    t0 : float
+        Its start [s].
+    grasp : bool
+        Whether the operator holds the device (neither release nor push).
+    """
+    ph, t0 = phase_advance(t, ph, ph_t1, ph_kind, ph_target, ph_amp, ph_freq, t0, start, x, xh, vh)
+    k = ph_kind[ph]
+    hand_reference(k, t0, ph_t1[ph], start, ph_target[ph], ph_amp[ph], ph_freq[ph], t, xh, vh)
+    grasp = k != RELEASE and k != PUSH
+    if grasp:
+        hand_over_tick(k, t0, ph_t1[ph], start, ph_target[ph], ph_amp[ph], ph_freq[ph], t, dt, xh_sub, vh_sub,
+                       memo)
+    for i in range(push.shape[0]):
+        push[i] = ph_force[ph, i] if k == PUSH else 0.0
+    return ph, t0, grasp

@@ -6,7 +6,7 @@ VE updates the driver runs the device's ticks in one compiled call, then steps i
 tick: sense (``read_encoder``), take the VE's packets that arrived (``receive``: the receiver
 rule of ``pspm.network``), the side controller (``pspm.core.side``: book the tick, an event on
 an accepted packet or a due charge, the control (2)), a packet every network period, the
-control saturated and held, the operator (``hand_over_tick``) and the plant over the tick
+control saturated and held, the operator (``hand_tick``) and the plant over the tick
 (``plant_tick``).  No second copy of the side rule: every step of it is ``core.side``'s.
 
 Parameters and state are two named records (``DeviceModel``, ``DeviceData``: numba accepts
@@ -22,15 +22,7 @@ from numba import njit
 
 from pspm.core import side
 from pspm.core.sampled import force_change_bound
-from pspm.dynamics.interaction import (
-    PUSH,
-    RELEASE,
-    hand_over_tick,
-    hand_reference,
-    operator_force,
-    phase_advance,
-    wall_force,
-)
+from pspm.dynamics.interaction import hand_tick, operator_force, wall_force
 from pspm.dynamics.plant import plant_tick
 from pspm.dynamics.robots import kinetic_energy
 from pspm.dynamics.sensor import read_encoder
@@ -185,19 +177,10 @@ def device_ticks(it0, it1, P, D, n_arr, log):
         if clipped:
             si[I_SAT] += 1
         # -- the operator: the hand at the tick and through it
-        ph = si[I_PH]
-        ph, t0 = phase_advance(t, ph, P.ph_t1, P.ph_kind, P.ph_target, P.ph_amp, P.ph_freq, dsc[D_T0], start,
-                               x[0], xh, vh)
+        ph, t0, grasp = hand_tick(t, si[I_PH], dsc[D_T0], P.ph_t1, P.ph_kind, P.ph_target, P.ph_amp, P.ph_freq,
+                                  P.ph_force, start, x[0], dt, xh, vh, D.xh_sub, D.vh_sub, D.memo, push)
         si[I_PH] = ph; dsc[D_T0] = t0
-        k = P.ph_kind[ph]
-        hand_reference(k, t0, P.ph_t1[ph], start, P.ph_target[ph], P.ph_amp[ph], P.ph_freq[ph], t, xh, vh)
-        grasp = k != RELEASE and k != PUSH
-        if grasp:
-            hand_over_tick(k, t0, P.ph_t1[ph], start, P.ph_target[ph], P.ph_amp[ph], P.ph_freq[ph], t, dt,
-                           D.xh_sub, D.vh_sub, D.memo)
         si[I_GRASP] = 1 if grasp else 0
-        for i in range(n):
-            push[i] = P.ph_force[ph, i] if k == PUSH else 0.0
         if log:
             for i in range(n):
                 fi = push[i]

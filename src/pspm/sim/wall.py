@@ -37,7 +37,7 @@ from pspm.core import side
 from pspm.core.sampled import SAMPLINGS, force_change_bound
 from pspm.coupling.registry import MethodResults, no_events
 from pspm.coupling.rkh import rkh_force, rkh_observe
-from pspm.dynamics.interaction import PUSH, RELEASE, hand_over_tick, hand_reference, operator_force, phase_advance
+from pspm.dynamics.interaction import hand_tick, operator_force
 from pspm.dynamics.plant import plant_tick
 from pspm.dynamics.robots import kinetic_energy
 from pspm.dynamics.sensor import VELOCITIES, read_encoder, velocity_alpha, velocity_estimate
@@ -143,18 +143,10 @@ def wall_ticks(P, D, log):
         if clipped:
             si[I_SAT] += 1
         # -- the operator: the hand at the tick and through it
-        ph, t0 = phase_advance(t, si[I_PH], P.ph_t1, P.ph_kind, P.ph_target, P.ph_amp, P.ph_freq, dsc[D_T0],
-                               start, x[0], xh, vh)
+        ph, t0, grasp = hand_tick(t, si[I_PH], dsc[D_T0], P.ph_t1, P.ph_kind, P.ph_target, P.ph_amp, P.ph_freq,
+                                  P.ph_force, start, x[0], dt, xh, vh, D.xh_sub, D.vh_sub, D.memo, push)
         si[I_PH] = ph; dsc[D_T0] = t0
-        k = P.ph_kind[ph]
-        hand_reference(k, t0, P.ph_t1[ph], start, P.ph_target[ph], P.ph_amp[ph], P.ph_freq[ph], t, xh, vh)
-        grasp = k != RELEASE and k != PUSH
-        if grasp:
-            hand_over_tick(k, t0, P.ph_t1[ph], start, P.ph_target[ph], P.ph_amp[ph], P.ph_freq[ph], t, dt,
-                           D.xh_sub, D.vh_sub, D.memo)
         si[I_GRASP] = 1 if grasp else 0
-        for i in range(n):
-            push[i] = P.ph_force[ph, i] if k == PUSH else 0.0
         if log:
             for i in range(n):
                 fi = push[i]
