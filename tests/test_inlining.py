@@ -1,46 +1,81 @@
 """pspm's compiled functions called only from compiled code get lean code libraries
 (``pspm.core.inlining``): optimised per function and linked into their callers, no machine code of
 their own; the callers' results are unchanged (``test_pspm_identical``).  Guards the compile time
-(issue 22) against a numba upgrade or a decorator that loses ``INTERNAL``."""
+(issue 22) against a numba upgrade or a decorator that loses ``INTERNAL``.
+
+The probe functions are compiled here, uncached, in a module named ``pspm.*`` (the patch's scope),
+so that a numba cache written by another version of pspm cannot stand in for them (numba's cache
+key holds the function's source, not its decorator's options)."""
+import sys
+import types
+
 import numpy as np
-from numba import njit, typeof
+from numba import njit
 
 from pspm.core import inlining
 from pspm.coupling import pspm as m_pspm
-from pspm.scenarios import resolve
-from pspm.sim.model import build
+
+_PROBE = '''
+def leaf(x, out):
+    for i in range(x.shape[0]):
+        out[i] = 2.0 * x[i] + 1.0
+
+def mid(x, out):
+    leaf(x, out)
+    return out[0]
+'''
 
 
-@njit
-def _drive(md, P, S, s, r):
-    m_pspm.init(md, P, S, s, r)
-    return S.vec[s, 0, 0]
+def _module(name, source, **names):
+    """A module ``name`` of ``source`` (registered, so numba sees its name)."""
+    mod = types.ModuleType(name)
+    mod.__dict__.update(names)
+    sys.modules[name] = mod
+    exec(compile(source, f"<{name}>", "exec"), mod.__dict__)
+    return mod
+
+
+def _probe():
+    g = _module("pspm._inlining_probe", _PROBE)
+    g.leaf = njit(error_model="numpy", _nrt=False, **inlining.INTERNAL)(g.leaf)
+    g.mid = njit(error_model="numpy", _nrt=False, **inlining.INTERNAL)(g.mid)
+    t = _module("pspm._inlining_top", "def top(x, out):\n    return mid(x, out) + out[-1]\n", mid=g.mid)
+    return g.leaf, g.mid, njit(error_model="numpy")(t.top)
 
 
 def test_the_patches_are_installed():
     assert inlining.INSTALLED and inlining.LEAN
+    # the coupling hooks are compiled for compiled callers only
+    for k, v in inlining.INTERNAL.items():
+        assert m_pspm.init.targetoptions[k] == v and m_pspm.on_tick.targetoptions[k] == v
 
 
-def test_a_hook_is_lean_and_its_caller_runs_it():
-    cfg = resolve("contact")
-    md, _, _ = build(cfg)
-    P = m_pspm.params(cfg, md)
-    S = m_pspm.make_state(md, P, np.array([4, 4], np.int64), False)
-    r = np.array([0.0123])
-    _drive(md, P, S, 1, r)
-    # the hook ran inside its caller's machine code: Algorithm 1, line 1, ybar(0) = x(0)
-    assert np.any(S.vec[1] == 0.0123)
-    # the hook's compiled version for these arguments (other tests compile others)
-    sig = tuple(typeof(a) for a in (md, P, S, 1, r))
-    cres = m_pspm.init.overloads[sig]
-    lib = cres.library
+def test_internal_functions_are_lean_and_their_caller_runs_them():
+    leaf, mid, top = _probe()
+    x, out = np.array([1.0, 2.0, 3.0]), np.zeros(3)
+    assert top(x, out) == 3.0 + 7.0                   # leaf's code ran inside top's machine code
+    np.testing.assert_array_equal(out, [3.0, 5.0, 7.0])
+    for f in (leaf, mid):
+        (cres,) = f.overloads.values()
+        assert getattr(cres.library, "_pspm_lean", False), f
+        # no machine code of its own: its symbol is not in numba's execution engine
+        assert cres.library.get_pointer_to_function(cres.fndesc.mangled_name) == 0
+        # cached as LLVM bitcode for linking, not as object code
+        name, kind, data = cres.library.serialize_using_object_code()
+        assert kind == "pspm-lean" and data[:2] == b"BC"
+    (ct,) = top.overloads.values()
+    assert not getattr(ct.library, "_pspm_lean", False)
+    assert ct.library.get_pointer_to_function(ct.fndesc.llvm_cpython_wrapper_name) != 0
+
+
+def test_a_lean_library_comes_back_from_its_bitcode_and_links():
+    leaf, mid, top = _probe()
+    top(np.ones(2), np.zeros(2))
+    (cres,) = mid.overloads.values()
+    state = cres.library.serialize_using_object_code()
+    lib = cres.library.codegen.unserialize_library(state)
     assert getattr(lib, "_pspm_lean", False)
-    # no machine code of its own: its symbol is not in numba's execution engine
-    assert lib.get_pointer_to_function(cres.fndesc.mangled_name) == 0
-    # ... while the caller, which Python calls, has its own
-    (cd,) = _drive.overloads.values()
-    assert not getattr(cd.library, "_pspm_lean", False)
-    assert cd.library.get_pointer_to_function(cd.fndesc.llvm_cpython_wrapper_name) != 0
+    assert any(fn.name == cres.fndesc.mangled_name for fn in lib._get_module_for_linking().functions)
 
 
 def test_a_function_called_from_python_is_not_lean():

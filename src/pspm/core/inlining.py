@@ -21,6 +21,12 @@ Python (the loop ``engine._ticks``, the side's ``device_ticks``, the core functi
 the runtime call) are optimised as modules and emitted, with everything they call inlined.  A
 lean function called from Python would have no code: none is (their decorators say so).
 
+numba's cache key holds a function's source, not its decorator's options: after a function gains
+or loses ``INTERNAL`` with its own file unchanged, clear the caches (``find src -name '*.nbi' -o
+-name '*.nbc' | xargs rm -f``), as after any change to a callee in another file.  A stale entry of
+the non-lean kind is harmless (the same code, emitted); a stale lean one under a function called
+from Python would have no code.
+
 Applied once, at import, to numba's CPU code library (its ``_get_module_for_linking``, numba's
 hook for linking a compiled function into another; ``finalize``; its cache serialisation) and
 to numba's lowering pass (which creates the library); only functions of pspm's own modules (numba's
