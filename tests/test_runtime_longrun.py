@@ -52,15 +52,6 @@ def events_text(side, e, n):
     return cols, [(fmt % tuple(r)).split(",") for r in tab]
 
 
-class FastClock(DyadicClock):
-    """``DyadicClock`` whose sleep also covers the side's final spin (``side.SPIN``): one reading
-    ends a tick's wait, so a minute of ticks runs in seconds (the spin at 2^-30 s a reading
-    would take 300,000 readings a tick)."""
-
-    def sleep(self, dt):
-        super().sleep(max(dt, 0.0) + rs.SPIN)
-
-
 def read_rows(path):
     with open(path, newline="") as fh:
         rows = list(csv.reader(fh))
@@ -86,7 +77,7 @@ def device_run(cfg, n_ticks, seed, out=None):
     scripted readings and datagrams), streaming to ``out`` when given."""
     xs, vs, ds, ys, dEs, arrivals = script(n_ticks, seed)
     watch = Watch()
-    fc = FastClock()
+    fc = DyadicClock()
     s = Side(cfg, 2, bind=("127.0.0.1", 0), peer=("127.0.0.1", 9), key=bytes(range(32)), clock=fc.clock,
              sleep=fc.sleep, device=ScriptedDevice(xs, vs, ds, watch))
     peer, net = connect(s, cfg, fc)
@@ -160,7 +151,7 @@ def ve_run(cfg, monkeypatch, seed, out=None, say=None):
     watch = Watch()
     world = ScriptedWorld(xs, vs, ds, watch)
     monkeypatch.setattr(mujoco_side, "world_step", world)
-    fc = FastClock()
+    fc = DyadicClock()
     s = mujoco_side.MujocoVESide(cfg, 2, bind=("127.0.0.1", 0), peer=("127.0.0.1", 9), key=bytes(range(32)),
                                  clock=fc.clock, sleep=fc.sleep)
     s.say = say
@@ -215,7 +206,7 @@ def test_a_mujoco_ve_without_a_session_says_why(peer_key, monkeypatch):
 
     cfg = _mj_cfg(f"duration={NO_SESSION_AFTER + 1.5}")
     monkeypatch.setattr(mujoco_side, "world_step", lambda mujoco, sc, ybar, K, B, T, x, v: (0.0, 0.0, 0.0, 0 * x))
-    fc = FastClock()
+    fc = DyadicClock()
     lines = []
     s = mujoco_side.MujocoVESide(cfg, 2, bind=("127.0.0.1", 0), peer=("127.0.0.1", 9), key=bytes(range(32)),
                                  clock=fc.clock, sleep=fc.sleep)

@@ -17,9 +17,9 @@ exact and the rows can be compared bit for bit.
 """
 import numpy as np
 import pytest
-from numba import njit
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from numba import njit
 from test_side_loop import KEY, T0, FakeNet
 
 from pspm.core import side as ctl
@@ -30,7 +30,7 @@ from pspm.coupling.pspm import side_params
 from pspm.network.channel import ACCEPT, DUPLICATE, classify
 from pspm.runtime import wire
 from pspm.runtime.session import Transport
-from pspm.runtime.side import Side
+from pspm.runtime.side import SPIN, Side
 from pspm.scenarios import resolve
 from pspm.sim.model import build
 
@@ -77,7 +77,10 @@ PERIOD = 5 * TS                    # network period [s]
 
 
 class DyadicClock:
-    """A fake monotonic clock whose readings are multiples of 2^-30 s (exact tick arithmetic)."""
+    """A fake monotonic clock whose readings are multiples of 2^-30 s (exact tick arithmetic).
+
+    Its sleep also covers the side's final spin (``side.SPIN``): one reading ends a tick's wait
+    (the spin at 2^-30 s a reading would take 300,000 readings a tick, 20 s a 400-tick run)."""
 
     def __init__(self):
         self.now = T0
@@ -87,7 +90,7 @@ class DyadicClock:
         return self.now
 
     def sleep(self, dt):
-        self.now += np.ceil(max(dt, 0.0) * 2.0 ** 30) * 2.0 ** -30
+        self.now += np.ceil((max(dt, 0.0) + SPIN) * 2.0 ** 30) * 2.0 ** -30
 
 
 class ScriptedDevice:
