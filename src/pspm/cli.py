@@ -28,7 +28,7 @@ def _cmd_list(a):
 def _cmd_run(a):
     from pspm.runner import run_scenario
 
-    run_scenario(a.scenario, a.out, seed=a.seed, overrides=a.set, plot=not a.no_plot)
+    run_scenario(a.scenario, a.out, seed=a.seed, overrides=a.set, plot=not a.no_plot, method=a.method)
     return 0
 
 
@@ -445,6 +445,9 @@ def _parser():
     r.add_argument("--seed", type=int, default=None, help="seed of the network's randomness")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key with a TOML value, e.g. network.delay.max=1.5")
+    r.add_argument("--method", default=None, metavar="M",
+                   help="a coupling method of pspm.coupling.METHODS (default: pspm, or pd with pspm.enabled = false), "
+                   "its own keys by --set, e.g. --method tdpa --set tdpa.kind=rkh on a haptic or wall scenario")
     _allow_active_arg(r)
     r.add_argument("--no-plot", action="store_true", help="do not write figure.png")
     c = sub.add_parser("compare", help="one scenario with several coupling methods on identical traces: "

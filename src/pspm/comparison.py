@@ -16,7 +16,7 @@ from pathlib import Path
 
 from pspm.coupling import METHODS
 
-__all__ = ["DEFAULT_METHODS", "WALL_METHODS", "core_time", "default_methods", "legend_markdown", "method_metrics", "parse_methods", "resolve_methods",
+__all__ = ["DEFAULT_METHODS", "HAPTIC_METHODS", "WALL_METHODS", "core_time", "default_methods", "legend_markdown", "method_metrics", "parse_methods", "resolve_methods",
            "run_method", "table_markdown", "write_table_csv"]
 #: every method of the registry, in its order
 DEFAULT_METHODS = tuple(METHODS)
@@ -25,6 +25,16 @@ DEFAULT_METHODS = tuple(METHODS)
 WALL_METHODS = ("pd", "pspm", "tdpa")
 #: keys a method gets on a wall before the user's (tdpa on a wall is RKH's)
 WALL_OVERRIDES = {"tdpa": (("tdpa.kind", "rkh"),)}
+#: the methods that apply to haptic mode (the device and the VE's proxy, Sec. IV): PSPM, pd, and
+#: tdpa as RKH's PO/PC at the device port (labelled rkh); the point proxy only (``ve.engine``)
+HAPTIC_METHODS = tuple(m for m in METHODS if METHODS[m].haptic)
+#: keys a method gets in haptic mode before the user's (tdpa there is RKH's)
+HAPTIC_OVERRIDES = {"tdpa": (("tdpa.kind", "rkh"),)}
+#: mode -> (the methods that apply, their keys before the user's); teleoperation: every method
+MODE_METHODS = {"wall": (WALL_METHODS, WALL_OVERRIDES), "haptic": (HAPTIC_METHODS, HAPTIC_OVERRIDES)}
+#: what a mode is, for the refusal of a method that does not apply
+_MODE_WHAT = {"wall": "a servo-rate wall: one device, no network, no side 2",
+              "haptic": "the device and the VE's proxy of Sec. IV"}
 
 
 def parse_methods(text, *, key="--methods"):
@@ -63,25 +73,25 @@ def scenario_mode(scenario, overrides=(), seed=None):
 
 def default_methods(mode):
     """The methods ``pspm compare`` runs when none are named: every method, on a wall
-    ``WALL_METHODS``."""
-    return WALL_METHODS if mode == "wall" else DEFAULT_METHODS
+    ``WALL_METHODS``, in haptic mode ``HAPTIC_METHODS``."""
+    return MODE_METHODS[mode][0] if mode in MODE_METHODS else DEFAULT_METHODS
 
 
 def resolve_methods(scenario, methods, overrides=(), seed=None, *, key="--methods"):
     """{method: resolved config}: the scenario with the overrides, each method's own table keys
     routed to it alone (a key of a method not compared is an error) and the method's own
     settings (``pd``: pspm.enabled = false) last.  On a wall (mode wall) only ``WALL_METHODS``
-    apply (another is a ``ConfigError`` naming ``key``), tdpa with ``tdpa.kind = "rkh"``."""
+    apply, in haptic mode ``HAPTIC_METHODS`` (another is a ``ConfigError`` naming ``key``), tdpa
+    with ``tdpa.kind = "rkh"`` in both; haptic mode with the point proxy (``ve.engine``)."""
     from pspm.coupling import METHOD_TABLES
     from pspm.scenarios import ConfigError, resolve
 
-    wall = scenario_mode(scenario, overrides, seed) == "wall"
-    if wall:
-        for m in methods:
-            if m not in WALL_METHODS:
-                raise ConfigError(f"{key}: method {m!r} does not apply to mode 'wall' (a servo-rate wall: one device, "
-                                  f"no network, no side 2); allowed there: {', '.join(WALL_METHODS)} (tdpa as "
-                                  f"tdpa.kind = 'rkh')")
+    mode = scenario_mode(scenario, overrides, seed)
+    allowed, first_keys = MODE_METHODS.get(mode, (DEFAULT_METHODS, {}))
+    for m in methods:
+        if m not in allowed:
+            raise ConfigError(f"{key}: method {m!r} does not apply to mode {mode!r} ({_MODE_WHAT[mode]}); allowed "
+                              f"there: {', '.join(allowed)} (tdpa as tdpa.kind = 'rkh')")
 
     owner = {}
     for item in overrides:
@@ -95,11 +105,11 @@ def resolve_methods(scenario, methods, overrides=(), seed=None, *, key="--method
     cfgs = {}
     for m in methods:
         ov = [item for item in overrides if owner.get(id(item), m) == m]
-        first = list(WALL_OVERRIDES.get(m, ())) if wall else []
+        first = list(first_keys.get(m, ()))
         cfg = resolve(scenario, [*first, *ov, *METHODS[m].overrides], seed=seed, method=m)
-        if cfg["mode"] not in ("teleop", "wall"):
-            raise ConfigError(f"mode: pspm compare runs teleoperation scenarios (mode = 'teleop') and servo-rate "
-                              f"walls (mode = 'wall'), got {cfg['mode']!r}; haptic mode is PSPM's (pspm run)")
+        if cfg["mode"] == "haptic" and cfg["ve"]["engine"] != "proxy":
+            raise ConfigError(f"ve.engine: pspm compare runs haptic scenarios with the point proxy (ve.engine = "
+                              f"'proxy'), got {cfg['ve']['engine']!r}; a MuJoCo VE runs with pspm run")
         cfgs[m] = cfg
     return cfgs
 
@@ -149,9 +159,9 @@ def method_metrics(res, core_seconds=None):
     row = (wall_compare_metrics if res.config["mode"] == "wall" else compare_metrics)(res, cost_per_tick_us=cost)
     metrics = {"compare": row, "core_seconds": core_seconds, "network": res.network,
                "saturated_ticks1": res.saturated_ticks[0], "saturated_ticks2": res.saturated_ticks[1]}
-    if res.method in ("pspm", "pd"):
-        metrics.update(compute_metrics(res))
-    else:
+    if res.method in ("pspm", "pd") or (res.method == "tdpa" and res.config["mode"] == "haptic"):
+        metrics.update(compute_metrics(res))       # haptic rkh: its storage is analysis.metrics' too
+    if res.method not in ("pspm", "pd"):
         metrics["method_totals"] = {k: [float(q) for q in v] for k, v in res.method_log["totals"].items()}
     return metrics
 

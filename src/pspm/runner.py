@@ -7,10 +7,33 @@ import every layer below it.
 __all__ = ["format_summary", "run_scenario"]
 
 
+def _method_lines(m):
+    """A named method's lines (``pspm run --method``): its comparison row's passivity and what its
+    mechanism did, and, for RKH's observer at a device port, E_obs and its controller."""
+    row, tot = m.get("compare", {}), m.get("method_totals", {})
+    lines = []
+    if "passivity_margin" not in m:
+        margins = ", ".join(f"{k} {row[k]:.4g} J" for k in ("passivity_margin", "passivity_margin_windowed")
+                            if row.get(k) is not None)
+        lines.append(f"  method {row.get('method')}: {margins} (its comparison row, pspm.analysis.compare)")
+    if "E_obs_min" in tot:
+        lines.append(f"  rkh at the device port  E_obs min {tot['E_obs_min'][0]:.4g} J (>= 0), final "
+                     f"{tot['E_obs_final'][0]:.4g} J; the PC acted on {int(tot['pc_ticks'][0])} ticks and took "
+                     f"{tot['withheld'][0]:.4g} J" + (f"; its one-sample f v T missed up to "
+                                                      f"{m['rkh_prediction_error']:.3g} J (in the tolerance)"
+                                                      if "rkh_prediction_error" in m else ""))
+    elif row.get("mechanism_energy") is not None:
+        lines.append(f"  mechanism energy       {row['mechanism_energy']:.4g} J (withheld or dissipated)")
+    return lines
+
+
 def format_summary(m):
-    """The summary lines of a run's metrics, as `pspm run` prints them."""
+    """The summary lines of a run's metrics, as `pspm run` prints them (a named method's run: its
+    comparison row's lines, ``_method_lines``)."""
     from pspm.analysis.metrics import passivity_verdict
 
+    if "passivity_margin" not in m:
+        return "\n".join(_method_lines(m))
     lines = [f"  passivity margin       {m['passivity_margin']:.4g} J from t = 0, "
              f"{m['passivity_margin_windowed']:.4g} J over every window (>= 0 up to round-off: passive)"]
     if "passivity_margin_windowed2" in m:
@@ -41,6 +64,8 @@ def format_summary(m):
     lines.append(f"  energy in flight       max {m['energy_in_flight_max']:.4g} J, "
                  f"final {m['energy_in_flight_final']:.4g} J")
     lines.append(f"  final |x1 - x2|        {m['final_abs_x1_minus_x2']:.4g}")
+    if "compare" in m:
+        lines += _method_lines(m)
     return "\n".join(lines)
 
 
@@ -55,13 +80,15 @@ def warn_active(cfg):
             print(f"warning: {v.message} (pspm.allow_active = true: run anyway, reported NOT PASSIVE)", file=sys.stderr)
 
 
-def run_scenario(name, out, *, seed=None, overrides=(), plot=True, quiet=False):
+def run_scenario(name, out, *, seed=None, overrides=(), plot=True, quiet=False, method=None):
     """Resolve, simulate, analyse and write one run (``pspm run``); returns (result, metrics).
+    ``method``: a coupling method (``pspm.api.load_config``'s; None: pspm, or pd by
+    ``pspm.enabled``).
 
     The public API's steps (``pspm.api``): ``load_config``, ``simulate``, ``Result.save``."""
     from pspm.api import load_config, simulate
 
-    cfg = load_config(name, seed=seed, overrides=overrides)
+    cfg = load_config(name, seed=seed, overrides=overrides, method=method)
     warn_active(cfg)
     res = simulate(cfg)
     res.save(out, plot=plot)

@@ -11,7 +11,8 @@ from pspm.analysis.metrics import _phase_windows, coordination, energy_in_flight
 
 #: (column, unit, meaning) of the comparison table
 COLUMNS = (
-    ("method", "", "coupling method"),
+    ("method", "", "coupling method (haptic mode: rkh is tdpa as tdpa.kind = 'rkh', Ryu, Kwon & Hannaford's "
+     "observer and controller at the device port)"),
     ("passivity_margin", "J", "min over t of V(0) + W(t) - V(t), V = kinetic + controller storages S1 + S2 + energy "
      "in flight, W the exact port work (>= 0: the closed loop passive)"),
     ("passivity_margin_windowed", "J", "minus the largest V(t2) - V(t1) - (W(t2) - W(t1)) over every window [t1, t2], "
@@ -85,9 +86,11 @@ def delivered_work(res, s):
 
 
 def passivity(res):
-    """(V, W): stored energy and port work [J] per tick (see ``COLUMNS``); a wall's, whatever the
-    method, are ``analysis.metrics.passivity_series``' (rkh: with its PC's bank)."""
-    if res.config["mode"] == "wall":
+    """(V, W): stored energy and port work [J] per tick (see ``COLUMNS``); a wall's and a haptic
+    run's, whatever the method, are ``analysis.metrics.passivity_series``' (the wall's rkh: with
+    its PC's bank; haptic mode: the proxy at its update times, (8), rkh: what entered the device
+    port)."""
+    if res.config["mode"] in ("wall", "haptic"):
         from pspm.analysis.metrics import passivity_series
 
         return passivity_series(res)
@@ -168,9 +171,9 @@ def mechanism_energy(res):
 def windowed_margin(res, V, W):
     """Minus the largest energy made over a window [J] (``analysis.metrics.windowed_excess``):
     PSPM and pd credit the held dissipation each side booked since its last event; TDPA, wave
-    and tank book every tick into their storage S, so nothing is pending.  A wall's is
-    ``analysis.metrics.windowed_passivity``'s, whatever the method."""
-    if res.config["mode"] == "wall":
+    and tank book every tick into their storage S, so nothing is pending.  A wall's and a haptic
+    run's are ``analysis.metrics.windowed_passivity``'s, whatever the method."""
+    if res.config["mode"] in ("wall", "haptic"):
         from pspm.analysis.metrics import windowed_passivity
 
         return windowed_passivity(res, V, W)["passivity_margin_windowed"]
@@ -195,8 +198,9 @@ def compare_metrics(res, *, cost_per_tick_us=None):
     pp = max(float(np.ptp(res.servo["x"][s][tail], axis=0).max()) for s in range(2))
     fin = lambda v: None if v is None or not math.isfinite(v) else float(v)
     acct = res.accounting if res.accounting is not None else np.zeros((2, 4))
+    name = method_name(res)
     return {
-        "method": method_name(res),
+        "method": "rkh" if name == "tdpa" and cfg["mode"] == "haptic" else name,
         "passivity_margin": fin(np.min(V[0] + W - V)),
         "passivity_margin_windowed": fin(windowed_margin(res, V, W)),
         "controller_excess": fin(np.max(controller_excess_series(res))),

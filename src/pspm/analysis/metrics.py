@@ -47,8 +47,42 @@ def rkh_wall(res):
     return res.config["mode"] == "wall" and res.method == "tdpa"
 
 
+def rkh_haptic(res):
+    """True for a haptic run of RKH's PO/PC at the device port (mode haptic, ``tdpa``,
+    ``coupling.rkh_haptic``)."""
+    return res.config["mode"] == "haptic" and res.method == "tdpa"
+
+
+def port_energy(res):
+    """The energy that entered everything behind the device's actuator (side 1's coupling, the
+    network, the other side), per servo row [J] (0 at t = 0): -sum over the ticks done of u . dx,
+    u the force applied (the command clipped at ``master.force_limit``), dx the device's true
+    motion over the tick: RKH's E_port of the true motion (its observer books the readings'; the
+    same without an encoder).  Any method's; with RKH's PC it is the plain coupling's share plus
+    what the PC's damper took (``pc_bank``).  Below 0: the port gave out more than it took."""
+    sv, cfg = res.servo, res.config
+    lim = float(cfg["master"]["force_limit"])
+    u = np.clip(sv["tau"][0], -lim, lim)
+    w = -(u[:-1] * np.diff(sv["x"][0], axis=0)).sum(axis=1)
+    return np.concatenate([[0.0], np.cumsum(w)])
+
+
+def prediction_error(res):
+    """RKH in haptic mode: the most its observer's f v T of one sample missed of what the held force
+    then exchanged [J], max over the ticks of |u . (dx - v^ T)| (u the force applied, dx the
+    device's true motion over the tick, v^ its velocity estimate): O(|u| a T^2).  The port's
+    energy of the samples done is E_obs of the sample before less that miss (``port_energy``:
+    E_port(n + 1) = E_obs(n) - u(n) . (dx(n) - v^(n) T)), so with E_obs >= 0 it is >= -this at
+    every row, and the next sample's PC takes it back.  0 for a run without ticks."""
+    sv, cfg = res.servo, res.config
+    lim = float(cfg["master"]["force_limit"])
+    u = np.clip(sv["tau"][0], -lim, lim)[:-1]
+    miss = np.diff(sv["x"][0], axis=0) - sv["vr"][0][:-1] / float(cfg["servo_rate"])
+    return float(np.abs((u * miss).sum(axis=1)).max(initial=0.0))
+
+
 def pc_bank(res):
-    """Mode wall with RKH's PO/PC: the energy its controller's damper has taken so far, per servo
+    """Mode wall or haptic with RKH's PO/PC: the energy its controller's damper has taken so far, per servo
     row [J] (0 at t = 0): -sum over the ticks done of (u - u_plain) . dx, u the force applied,
     u_plain the plain wall's force alone (the command less the PC's -alpha v^, clipped as the
     actuator clips), dx the device's true motion over the tick.
@@ -82,6 +116,11 @@ def passivity_series(res):
     """
     sv, cfg = res.servo, res.config
     n = cfg["dof"]
+    if rkh_haptic(res):
+        # RKH's storage: the device's kinetic energy and what entered its port (the plain coupling's
+        # share and the PC's bank, ``pc_bank``), which holds the coupling, network and VE behind it
+        # whatever they do with it; the VE's own work is behind the port too
+        return sv["ke"][0] + port_energy(res), port_work(res, 0)
     V = energy_in_flight(res)
     if rkh_wall(res):       # the PC's damper: what it took is stored, for it may give some back (``pc_bank``)
         V = V + pc_bank(res)
@@ -114,6 +153,10 @@ WINDOWED_STORAGE = ("V = per side kinetic + 1/2|x - ybar|_K^2 + reservoir E (hap
                     "times, (8)), plus the energy in flight (sent, not yet credited, not lost); credited at the "
                     "window's start: the held dissipation each side booked since its last event (the VE: its steps' "
                     "exact dissipation), harvested at the next; an unpaid debt is not stored (it shows as excess)")
+#: the same for RKH's PO/PC in haptic mode (``tdpa.kind = "rkh"``)
+WINDOWED_STORAGE_RKH = ("V = the device's kinetic energy + what entered its port, -sum u . dx (the coupling, network "
+                        "and VE behind it, the PC's bank among it); W the hand's work on the device; that energy "
+                        "below 0 is energy made since t = 0")
 
 
 def pending_credit(res, s):
@@ -128,7 +171,7 @@ def pending_credit(res, s):
     side = ("master", "slave")[s]
     n = cfg["dof"]
     K = _K(cfg, side, n)
-    if sv.get("tau") is None or rkh_wall(res):      # rkh's wall harvests nothing (no events)
+    if sv.get("tau") is None or rkh_wall(res) or rkh_haptic(res):      # rkh harvests nothing (no events)
         return np.zeros(len(res.t))
     x = sv["xr"][s] if sv.get("xr") is not None else sv["x"][s]
     yb = sv["ybar"][s]
@@ -263,15 +306,24 @@ def windowed_passivity(res, V=None, W=None):
     credit = {s: pending_credit(res, s) for s in sides}
     if res.config["mode"] == "wall":
         credit[0] = credit[0] + velocity_memory(res)
-    pair = sum(credit.values()) + (ve_pending(res) if res.ve is not None else 0.0)
+    rkh_h = rkh_haptic(res)
+    pair = sum(credit.values()) + (ve_pending(res) if res.ve is not None and not rkh_h else 0.0)
     ex, i1, i2 = windowed_excess(V - W, pair)
-    if rkh_wall(res):       # the bank below 0: the PC gave back more than it took (energy made since t = 0)
-        bank = pc_bank(res)
-        j = int(np.argmin(bank))
-        if -bank[j] > ex:
-            ex, i1, i2 = float(-bank[j]), 0, j
+    if rkh_wall(res) or rkh_h:
+        # a storage below 0 is energy made since t = 0: the wall's bank (the PC gave back more than
+        # it took), the haptic port's energy (it gave out more than it took: E_obs < 0 in truth)
+        low = pc_bank(res) if rkh_wall(res) else port_energy(res)
+        j = int(np.argmin(low))
+        if -low[j] > ex:
+            ex, i1, i2 = float(-low[j]), 0, j
     out = {"passivity_margin_windowed": -ex, "passivity_window": [float(res.t[i1]), float(res.t[i2])],
            "passivity_tolerance": round_off(res, V, W)}
+    if rkh_h:               # the device side is the whole loop: its storage holds what entered its port
+        out["rkh_prediction_error"] = prediction_error(res)
+        out["passivity_tolerance"] += out["rkh_prediction_error"]      # RKH's one-sample f v T (``prediction_error``)
+        out["passivity_margin_windowed1"] = -ex
+        out["passivity_window1"] = out["passivity_window"]
+        return out
     for s in sides:
         exs, j1, j2 = windowed_excess(side_series(res, s), credit[s])
         out[f"passivity_margin_windowed{s + 1}"] = -exs
@@ -470,5 +522,5 @@ def compute_metrics(res):
     m.update(windowed_passivity(res, V, W))
     m["passive"] = bool(m["passivity_margin_windowed"] >= -m["passivity_tolerance"])
     m["not_passive_reasons"] = [] if m["passive"] else not_passive_reasons(m, res.config)
-    m["windowed_storage"] = WINDOWED_STORAGE
+    m["windowed_storage"] = WINDOWED_STORAGE_RKH if rkh_haptic(res) else WINDOWED_STORAGE
     return m

@@ -13,8 +13,10 @@ from numba.extending import overload
 from pspm.core.inlining import INTERNAL
 from pspm.coupling import METHODS, module
 
-#: a method's ``Params`` class -> its module (``pd`` is the PSPM module with ``enabled`` False)
-MODULES = {module(name).Params: module(name) for name in METHODS}
+#: a method's ``Params`` class -> its module (``pd`` is the PSPM module with ``enabled`` False); a
+#: module's ``VARIANTS`` are modules whose ``Params`` its ``params`` may return instead (``tdpa``:
+#: ``rkh_haptic``, for ``tdpa.kind = "rkh"`` in haptic mode)
+MODULES = {mod.Params: mod for name in METHODS for mod in (module(name), *getattr(module(name), "VARIANTS", ()))}
 
 
 def _mod(P):
@@ -65,7 +67,7 @@ def packet_energy(md, P, S, s, q):
 
 
 def ve_event(md, P, S, tk, got, q, x, log):
-    """Haptic mode (PSPM only): the proxy's event at its update t_k."""
+    """Haptic mode: the proxy's event at its update t_k."""
     raise NotImplementedError("compiled code only")
 
 
@@ -154,8 +156,8 @@ def _packet_energy(md, P, S, s, q):
     return impl
 
 
-# haptic mode is PSPM's (Sec. IV): the other methods refuse it before the loop runs, and their
-# loops compile these as no-ops
+# haptic mode is PSPM's (Sec. IV) and, at the device port, RKH's (``rkh_haptic``): the other methods
+# refuse it before the loop runs, and their loops compile these as no-ops
 @overload(ve_event, inline="always", jit_options=INTERNAL)
 def _ve_event(md, P, S, tk, got, q, x, log):
     f = getattr(_mod(P), "ve_event", None)

@@ -56,7 +56,7 @@ class Method:
     check : callable or None
         ``check(cfg)``: the checks across its keys of a resolved config (raises ``ConfigError``).
     haptic : bool
-        Whether it runs in haptic mode (the VE proxy of Sec. IV is PSPM's).
+        Whether it runs in haptic mode (the VE proxy of Sec. IV: PSPM's, and RKH's at the device port).
     results : callable
         ``results(md, P, S, t, log) -> MethodResults``: its state after a run (``md`` the
         ``sim.model.Model``, ``P`` its ``Params``, ``S`` its ``State``, ``t`` (N,) the servo

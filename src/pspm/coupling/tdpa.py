@@ -42,6 +42,7 @@ import numpy as np
 
 from pspm.core.pspm import spring_energy
 from pspm.core.sampled import held_dissipation
+from pspm.coupling import rkh_haptic
 from pspm.coupling._util import copy, hook, part, rare
 from pspm.coupling.registry import Method, logged_results
 from pspm.schema import Spec
@@ -58,7 +59,15 @@ State = namedtuple("State", [
     "n_pc", "evf", "n_ev", "sent_x", "sent_T"])
 
 
+#: the modules whose ``Params`` ``params`` may return instead of this one's (``coupling.interface``):
+#: ``tdpa.kind = "rkh"`` in haptic mode, RKH's observer and controller at the device port
+VARIANTS = (rkh_haptic,)
+
+
 def params(cfg, md):
+    """``Params`` of a resolved config; in haptic mode (``tdpa.kind = "rkh"``) ``rkh_haptic.Params``."""
+    if cfg["mode"] == "haptic":
+        return rkh_haptic.params(cfg, md)
     t = cfg["tdpa"]
     return Params(E0=np.array([cfg[s]["E0"] for s in ("master", "slave")], float),
                   reserve=np.full(2, float(t["reserve"])), reflection=bool(t["reflection"]))
@@ -256,22 +265,41 @@ def results(md, P, S, t):
 
 
 #: ``tdpa.kind``: the channel's observers of teleoperation (this module), or the port observer and
-#: controller of Ryu, Kwon & Hannaford on a servo-rate wall (``coupling.rkh``, mode wall)
+#: controller of Ryu, Kwon & Hannaford at a device port (``coupling.rkh``: a servo-rate wall, mode
+#: wall, ``sim.wall``; the haptic device before the proxy, mode haptic, ``coupling.rkh_haptic``)
 TDPA_KINDS = ("channel", "rkh")
 
 
+def _results(md, P, S, t, log):
+    """The ``results`` adapter: this module's log, or ``rkh_haptic``'s for its ``Params``."""
+    if isinstance(P, rkh_haptic.Params):
+        return rkh_haptic.results(md, P, S, t, log)
+    return _channel_results(md, P, S, t, log)
+
+
+_channel_results = logged_results(sent_energy, results)
+
+
 def check(cfg):
-    """``tdpa.kind`` against the mode (``rkh``: mode wall only; mode wall: ``rkh`` only); the
-    default kind left out of the resolved config, as it always was."""
+    """``tdpa.kind`` against the mode (``rkh``: modes wall and haptic, the point proxy only; modes
+    wall and haptic: ``rkh`` only); the default kind left out of the resolved config, as it always
+    was."""
     from pspm.schema import ConfigError
 
-    kind = cfg["tdpa"]["kind"]
-    if cfg["mode"] == "wall" and kind != "rkh":
+    kind, mode = cfg["tdpa"]["kind"], cfg["mode"]
+    if mode == "wall" and kind != "rkh":
         raise ConfigError(f"tdpa.kind: mode = 'wall' has no network for the channel's observers; set tdpa.kind = "
                           f"'rkh' (the port observer and controller of Ryu, Kwon & Hannaford), got {kind!r}")
-    if cfg["mode"] != "wall" and kind == "rkh":
-        raise ConfigError(f"tdpa.kind: 'rkh' runs in mode = 'wall' only (the device port of a servo-rate wall), "
-                          f"got mode = {cfg['mode']!r}")
+    if mode == "haptic" and kind != "rkh":
+        raise ConfigError(f"tdpa.kind: mode = 'haptic' runs tdpa as 'rkh' only (the port observer and controller of "
+                          f"Ryu, Kwon & Hannaford at the device; the VE proxy has no channel observers), got {kind!r}")
+    if mode not in ("wall", "haptic") and kind == "rkh":
+        raise ConfigError(f"tdpa.kind: 'rkh' runs in mode = 'wall' or 'haptic' only (a device port), "
+                          f"got mode = {mode!r}")
+    if mode == "haptic" and cfg["ve"]["engine"] != "proxy":
+        raise ConfigError(f"ve.engine: tdpa (tdpa.kind = 'rkh') runs with the point proxy only (ve.engine = "
+                          f"'proxy'); the MuJoCo VE's driver runs PSPM's side controller (pspm, pd), got "
+                          f"{cfg['ve']['engine']!r}")
     if kind == "channel":
         del cfg["tdpa"]["kind"]
 
@@ -279,11 +307,12 @@ def check(cfg):
 DECLARED = (Method(
     "tdpa", "time-domain passivity: observers of the channel's energy, series variable dampers on the set-positions "
     "(Ryu, Artigas & Preusche 2010; reflection: Panzirsch et al. 2019)", "tdpa",
-    results=logged_results(sent_energy, results), table="tdpa", log="tdpa.csv", check=check,
+    results=_results, table="tdpa", log="tdpa.csv", check=check, haptic=True,
     specs={
         "tdpa.kind": Spec("choice", "channel", "tdpa: 'channel' (the channel's observers and series dampers on the "
-                          "set-positions, teleoperation) or 'rkh' (mode wall: the passivity observer at the device "
-                          "port and a variable damper on the force in the same sample, Ryu, Kwon & Hannaford)",
+                          "set-positions, teleoperation) or 'rkh' (modes wall and haptic, the point proxy: the "
+                          "passivity observer at the device port and a variable damper on its force in the same "
+                          "sample, Ryu, Kwon & Hannaford; in haptic mode both set-positions plain, as pd's)",
                           choices=TDPA_KINDS),
         "tdpa.reflection": Spec("bool", False, "tdpa: keep energy a port puts in for reflection at that port "
                                 "(Panzirsch et al. 2019) before transmitting the rest"),

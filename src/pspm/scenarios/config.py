@@ -440,8 +440,9 @@ def validate(raw, base_dir=None, method=None):
         raise ConfigError(f"mode: 'wall' runs with the methods {', '.join(WALL_METHODS)} (tdpa.kind = 'rkh') only "
                           f"(no network, no side 2), got method {method!r}")
     if method is not None and out["mode"] == "haptic" and method not in HAPTIC_METHODS:
-        raise ConfigError(f"mode: 'haptic' runs with the methods {', '.join(HAPTIC_METHODS)} only (the virtual "
-                          f"proxy of Sec. IV is PSPM's), got method {method!r}")
+        raise ConfigError(f"mode: 'haptic' runs with the methods {', '.join(HAPTIC_METHODS)} (tdpa.kind = 'rkh') "
+                          f"only (the virtual proxy of Sec. IV: PSPM's, or RKH's observer at the device port), got "
+                          f"method {method!r}")
     if method in METHODS and METHODS[method].check is not None:      # the checks across its own keys
         METHODS[method].check(out)
     ve = out["ve"]

@@ -61,10 +61,11 @@ def simulate(cfg, method=None):
     if cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco":   # a MuJoCo scene as the VE: its own driver
         from pspm.sim.mujoco_ve import simulate as simulate_mujoco
 
-        if not METHODS[method_of(cfg, method)].haptic:           # its driver runs PSPM's core (on or off)
+        if METHODS[method_of(cfg, method)].module != "pspm":     # its driver runs PSPM's core (on or off)
             from pspm.scenarios import ConfigError
 
-            raise ConfigError(f"ve.engine: 'mujoco' runs with the methods {', '.join(HAPTIC_METHODS)} only "
+            ok = [m for m in HAPTIC_METHODS if METHODS[m].module == "pspm"]
+            raise ConfigError(f"ve.engine: 'mujoco' runs with the methods {', '.join(ok)} only "
                               f"(pspm.sim.mujoco_ve), got method {method_of(cfg, method)!r}")
         return simulate_mujoco(cfg)
     if cfg["mode"] == "wall":                  # the device against its servo loop's wall: its own driver
@@ -150,6 +151,10 @@ def measure(cfg, method=None):
         raise ConfigError("mode: 'wall' runs with logs only (pspm.sim.simulate, then analysis.compute_metrics); "
                           "measure() folds the teleoperation and haptic loops' runs")
     name = method_of(cfg, method)
+    if cfg["mode"] == "haptic" and METHODS[name].module != "pspm":
+        raise ConfigError(f"method: {name!r} in mode 'haptic' runs with logs only (pspm.sim.simulate, then "
+                          f"analysis.compute_metrics: its storage is what entered the device port); measure() folds "
+                          f"pspm and pd's haptic runs")
     (md, ch, P), sch = prepare(cfg, name)
     from pspm.sim.online import accumulators
 
