@@ -285,11 +285,12 @@ def test_compare_bad_input_one_line_exit_2_nothing_written(args, key, tmp_path, 
     assert not out.exists()
 
 
-def test_compare_refuses_haptic_mode_and_run_refuses_method_keys(tmp_path, capsys):
-    assert run_cli("compare", "haptic-push", "--out", tmp_path / "h") == 2
-    assert "haptic" in capsys.readouterr().err
+def test_compare_refuses_methods_haptic_mode_has_not_and_run_refuses_method_keys(tmp_path, capsys):
+    assert run_cli("compare", "haptic-push", "--methods", "pd,tank", "--out", tmp_path / "h") == 2
+    assert "mode 'haptic'" in capsys.readouterr().err
     assert not (tmp_path / "h").exists()
     assert run_cli("run", "contact", "--out", tmp_path / "r", "--set", "tank.H_max=1.0") == 2
     assert "tank.H_max" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="haptic"):
-        resolve_methods("haptic-push", ("tdpa",))
+        resolve_methods("haptic-push", ("wave",))
+    assert resolve_methods("haptic-push", ("tdpa",))["tdpa"]["tdpa"]["kind"] == "rkh"     # tdpa there is RKH's

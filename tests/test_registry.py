@@ -25,9 +25,11 @@ def test_one_results_signature():
 
 def test_the_other_places_read_the_registry():
     assert METHOD_TABLES == {"tdpa": "tdpa", "wave": "wave", "tank": "tank"}
-    assert HAPTIC_METHODS == ("pspm", "pd")
+    assert HAPTIC_METHODS == ("pspm", "pd", "tdpa")             # tdpa as tdpa.kind = "rkh"
     assert config_mod.METHOD_TABLES is METHOD_TABLES and config_mod.HAPTIC_METHODS is HAPTIC_METHODS
-    assert set(interface.MODULES.values()) == {module(n) for n in METHODS}
+    variants = {v for n in METHODS for v in getattr(module(n), "VARIANTS", ())}
+    assert set(interface.MODULES.values()) == {module(n) for n in METHODS} | variants
+    assert {v.__name__ for v in variants} == {"pspm.coupling.rkh_haptic"}
     for m in METHODS.values():
         for key, spec in m.specs.items():
             assert key.split(".", 1)[0] == m.table and SCHEMA[key] is spec
@@ -47,8 +49,8 @@ def test_a_methods_own_checks_run_from_its_declaration():
 
 
 def test_haptic_mode_refuses_a_non_haptic_method():
-    with pytest.raises(ConfigError, match="mode: 'haptic' runs with the methods pspm, pd only"):
-        resolve("haptic-push", method="tdpa")
+    with pytest.raises(ConfigError, match=r"mode: 'haptic' runs with the methods pspm, pd, tdpa \(tdpa.kind = 'rkh'\) only"):
+        resolve("haptic-push", method="wave")
 
 
 @pytest.mark.parametrize("name", ["pspm", "tdpa"])

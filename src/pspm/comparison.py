@@ -180,15 +180,18 @@ def _fmt(v, unit):
 
 
 def _columns(rows):
-    """The columns of ``rows``: ``analysis.compare.WALL_COLUMNS`` for a wall's, else ``COLUMNS``."""
-    from pspm.analysis.compare import COLUMNS, WALL_COLUMNS
+    """The columns of ``rows``: ``analysis.compare.WALL_COLUMNS`` for a wall's, ``HAPTIC_COLUMNS``
+    for a haptic run's, else ``COLUMNS``."""
+    from pspm.analysis.compare import COLUMNS, HAPTIC_COLUMNS, WALL_COLUMNS
 
-    return WALL_COLUMNS if rows and "wall_penetration_max" in rows[0] else COLUMNS
+    if rows and "wall_penetration_max" in rows[0]:
+        return WALL_COLUMNS
+    return HAPTIC_COLUMNS if rows and "port_energy_min" in rows[0] else COLUMNS
 
 
 def table_markdown(rows, *, title=None):
-    """A Markdown table of the rows (``analysis.compare.COLUMNS``, a wall's ``WALL_COLUMNS``) with
-    display units."""
+    """A Markdown table of the rows (``analysis.compare.COLUMNS``, a wall's ``WALL_COLUMNS``, a
+    haptic run's ``HAPTIC_COLUMNS``) with display units."""
     COLUMNS = _columns(rows)
     disp = {"m": "mm", "J": "mJ", "us": "us", "s": "s", "N": "N", "N/m": "N/m", "N s/m": "N s/m", "": ""}
     head = [c if not u else f"{c} [{disp[u]}]" for c, u, _ in COLUMNS]

@@ -40,6 +40,13 @@ COLUMNS = (
     ("cost_per_tick_us", "us", "core time per servo tick (both sides), best of the timed runs"),
 )
 
+#: (column, unit, meaning) of the comparison table in haptic mode: ``COLUMNS`` and the energy that
+#: entered the device port, the same measure for every method
+HAPTIC_COLUMNS = COLUMNS[:3] + (
+    ("port_energy_min", "J", "min over t of the energy that entered the device's port, -sum u . dx over the ticks "
+     "(u the force applied, dx the device's motion; RKH's criterion, computed the same way for every method: < 0 "
+     "the coupling, network and VE behind the port gave out more than they took)"),) + COLUMNS[3:]
+
 #: per-packet schemes lose a lost packet's energy (PSPM, pd, tank); TDPA and wave send cumulative
 #: numbers, which the next packet carries
 PER_PACKET = ("pspm", "pd", "tank")
@@ -184,7 +191,8 @@ def windowed_margin(res, V, W):
 
 
 def compare_metrics(res, *, cost_per_tick_us=None):
-    """The row of the comparison table for one run (``COLUMNS``), JSON-ready (None: undefined)."""
+    """The row of the comparison table for one run (``COLUMNS``; haptic mode ``HAPTIC_COLUMNS``),
+    JSON-ready (None: undefined)."""
     cfg = res.config
     V, W = passivity(res)
     d = np.linalg.norm(res.servo["x"][0] - res.servo["x"][1], axis=1)
@@ -199,7 +207,7 @@ def compare_metrics(res, *, cost_per_tick_us=None):
     fin = lambda v: None if v is None or not math.isfinite(v) else float(v)
     acct = res.accounting if res.accounting is not None else np.zeros((2, 4))
     name = method_name(res)
-    return {
+    row = {
         "method": "rkh" if name == "tdpa" and cfg["mode"] == "haptic" else name,
         "passivity_margin": fin(np.min(V[0] + W - V)),
         "passivity_margin_windowed": fin(windowed_margin(res, V, W)),
@@ -216,6 +224,11 @@ def compare_metrics(res, *, cost_per_tick_us=None):
         "mechanism_energy": fin(mechanism_energy(res)),
         "cost_per_tick_us": fin(cost_per_tick_us),
     }
+    if cfg["mode"] == "haptic":         # ``HAPTIC_COLUMNS``
+        from pspm.analysis.metrics import port_energy
+
+        row["port_energy_min"] = fin(float(port_energy(res).min()))
+    return row
 
 
 #: (column, unit, meaning) of the comparison table on a servo-rate wall (mode wall)
