@@ -480,20 +480,23 @@ class Comparison:
 
 
 def compare(scenario, *, methods=None, seed=None, overrides=None, repeat=3, progress=None):
-    """Run one teleoperation scenario, or one servo-rate wall, with several coupling methods on
-    identical traces.
+    """Run one teleoperation scenario, one servo-rate wall or one haptic scenario with several
+    coupling methods on identical traces.
 
     Every method gets the same robots, gains, operator script, walls and channel realisation;
     every config is validated before anything runs.  On a wall (``mode = "wall"``) the methods
     that apply are ``pd`` (the plain wall), ``pspm`` and ``tdpa`` (run as ``tdpa.kind = "rkh"``,
-    labelled ``rkh`` in the rows), whose rows are ``pspm.analysis.compare.WALL_COLUMNS``.
+    labelled ``rkh`` in the rows), whose rows are ``pspm.analysis.compare.WALL_COLUMNS``; in
+    haptic mode (the point proxy, ``ve.engine = "proxy"``) ``pspm``, ``pd`` and ``tdpa`` (as
+    ``rkh`` at the device port), rows ``pspm.analysis.compare.HAPTIC_COLUMNS``.
 
     Parameters
     ----------
     scenario : str or path
-        A shipped scenario name or a TOML path (``mode = "teleop"`` or ``"wall"``).
+        A shipped scenario name or a TOML path (``mode = "teleop"``, ``"wall"`` or ``"haptic"``).
     methods : sequence of str, optional
-        Names of ``method_names()`` (default: all of them; on a wall ``pd, pspm, tdpa``).
+        Names of ``method_names()`` (default: all of them; on a wall ``pd, pspm, tdpa``; in
+        haptic mode ``pspm, pd, tdpa``).
     seed : int, optional
         The network's seed, the same for every method.
     overrides : mapping or sequence, optional
@@ -512,8 +515,8 @@ def compare(scenario, *, methods=None, seed=None, overrides=None, repeat=3, prog
     Raises
     ------
     ConfigError
-        A bad scenario, method, key or value (one line), a haptic-mode scenario, or a method that
-        does not apply to a wall.
+        A bad scenario, method, key or value (one line), a method that does not apply to a wall
+        or to haptic mode, or a MuJoCo VE.
     """
     from pspm.comparison import default_methods, parse_methods, resolve_methods, run_method, scenario_mode
 

@@ -68,8 +68,21 @@ def plot_forces(res, ax=None):
 
 
 def plot_energies(res, ax=None):
-    """Reservoir energies E1, E2 [J] with the ceilings."""
+    """Reservoir energies E1, E2 [J] with the ceilings; RKH's observer at a device port
+    (``tdpa.kind = "rkh"``: no reservoirs) its observed energy E_obs and the PC's damping."""
     ax = ax or _plt().gca()
+    tab = (res.method_log or {}).get("table", {})
+    if "E_obs" in tab:
+        ax.plot(res.t, tab["E_obs"], "b-", lw=1, label="$E_{obs}$ (RKH's observer)")
+        ax.set_ylabel("observed energy [J]")
+        ax.set_xlabel("time [s]")
+        ax2 = ax.twinx()
+        ax2.plot(res.t, tab["alpha"], "r-", lw=0.6, alpha=0.7, label=r"PC's $\alpha$")
+        ax2.set_ylabel(r"$\alpha$ [N s/m]", color="r")
+        ax.legend(loc="upper left", fontsize=7)
+        ax2.legend(loc="upper right", fontsize=7)
+        ax.grid(alpha=0.3)
+        return ax
     ax.plot(res.t, res.servo["E"][0], "b-", lw=1, label="$E_1$")
     ax.plot(res.t, res.servo["E"][1], "r-", lw=1, label="$E_2$")
     for s, c in (("master", "b"), ("slave", "r")):
