@@ -164,8 +164,8 @@ def test_compare_methods_are_validated():
         pspm.compare("stabilize", methods=["pspm", "nope"])
     with pytest.raises(pspm.ConfigError, match="^methods: expected a comma-separated list"):
         pspm.compare("stabilize", methods=[])
-    with pytest.raises(pspm.ConfigError, match="^mode: pspm compare runs teleoperation"):
-        pspm.compare("haptic-push", methods=["pspm"])
+    with pytest.raises(pspm.ConfigError, match="^methods: method 'tank' does not apply to mode 'haptic'"):
+        pspm.compare("haptic-push", methods=["pspm", "tank"])         # haptic mode: pspm, pd, tdpa (rkh)
 
 
 def test_a_method_s_config_runs_that_method():
