@@ -17,7 +17,7 @@ def _method_lines(m):
                             if row.get(k) is not None)
         lines.append(f"  method {row.get('method')}: {margins} (its comparison row, pspm.analysis.compare)")
     if "E_obs_min" in tot:
-        lines.append(f"  rkh at the device port  E_obs min {tot['E_obs_min'][0]:.4g} J (>= 0), final "
+        lines.append(f"  rkh at the device port  E_obs min {tot['E_obs_min'][0]:.4g} J, final "
                      f"{tot['E_obs_final'][0]:.4g} J; the PC acted on {int(tot['pc_ticks'][0])} ticks and took "
                      f"{tot['withheld'][0]:.4g} J" + (f"; its one-sample f v T missed up to "
                                                       f"{m['rkh_prediction_error']:.3g} J (in the tolerance)"
