@@ -97,14 +97,19 @@ def test_set_positions_are_pds_until_the_pc_first_acts(runs):
 
 def test_rkh_is_passive_at_the_port_and_the_device_bounded(runs):
     """The windowed margin (the device's kinetic energy and what entered its port, the PC's bank
-    among it) >= -tol, tol the round-off and the one-sample miss; the device never holds more
-    energy than the hand gave it; it stays within 10 cm where pd flies 0.3 m or more."""
+    among it) >= -(tol + the one-sample miss), tol the round-off: the miss is not in the tolerance,
+    so a run whose port dipped beyond the round-off is NOT PASSIVE with RKH's prediction as its
+    reason; the device never holds more energy than the hand gave it; it stays within 10 cm where
+    pd flies 0.3 m or more."""
     pd, rkh = runs
     m = compute_metrics(rkh)
-    tol = m["passivity_tolerance"]
-    assert m["rkh_prediction_error"] == prediction_error(rkh) and tol >= m["rkh_prediction_error"]
-    assert m["passivity_margin_windowed"] >= -tol and m["passive"]
-    assert m["passivity_margin_windowed"] < 0.0                 # the floor is the port's energy dip, not 0
+    tol, pred = m["passivity_tolerance"], m["rkh_prediction_error"]
+    assert pred == prediction_error(rkh) and 0.0 < pred and tol < pred
+    margin = m["passivity_margin_windowed"]
+    assert -(tol + pred) <= margin < 0.0                        # the floor is the port's energy dip, not 0
+    assert m["passive"] == (margin >= -tol)
+    if not m["passive"]:
+        assert any(r.startswith("RKH's passivity controller") for r in m["not_passive_reasons"])
     assert m["hybrid_passivity_margin"] >= -tol                 # (8): the hand's work >= -V(0)
     sv = rkh.servo
     assert np.all(sv["ke"][0] <= sv["W"][0] + tol)
@@ -177,7 +182,8 @@ def test_compare_on_a_haptic_scenario_runs_pspm_pd_and_rkh(cmp, runs, tmp_path):
     ps, pd_row, rkh_row = cmp.rows
     assert pd_row["port_energy_min"] == pytest.approx(float(port_energy(pd).min()))
     assert pd_row["port_energy_min"] < -1.0
-    tol = cmp.results["tdpa"].metrics["passivity_tolerance"]
+    mt = cmp.results["tdpa"].metrics
+    tol = mt["passivity_tolerance"] + mt["rkh_prediction_error"]       # the round-off and one sample's miss
     assert rkh_row["port_energy_min"] >= -tol and rkh_row["passivity_margin_windowed"] >= -tol
     assert np.array_equal(cmp.results["tdpa"].servo["x"], rkh.servo["x"])      # the one driver
     assert rkh_row["mechanism_energy"] == pytest.approx(rkh.method_log["totals"]["withheld"][0])

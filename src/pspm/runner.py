@@ -20,7 +20,7 @@ def _method_lines(m):
         lines.append(f"  rkh at the device port  E_obs min {tot['E_obs_min'][0]:.4g} J, final "
                      f"{tot['E_obs_final'][0]:.4g} J; the PC acted on {int(tot['pc_ticks'][0])} ticks and took "
                      f"{tot['withheld'][0]:.4g} J" + (f"; its one-sample f v T missed up to "
-                                                      f"{m['rkh_prediction_error']:.3g} J (in the tolerance)"
+                                                      f"{m['rkh_prediction_error']:.3g} J"
                                                       if "rkh_prediction_error" in m else ""))
     elif row.get("mechanism_energy") is not None:
         lines.append(f"  mechanism energy       {row['mechanism_energy']:.4g} J (withheld or dissipated)")

@@ -319,8 +319,9 @@ def windowed_passivity(res, V=None, W=None):
     out = {"passivity_margin_windowed": -ex, "passivity_window": [float(res.t[i1]), float(res.t[i2])],
            "passivity_tolerance": round_off(res, V, W)}
     if rkh_h:               # the device side is the whole loop: its storage holds what entered its port
+        # RKH's one-sample f v T (``prediction_error``): reported, and named among a verdict's
+        # reasons, never in the tolerance (a window in which the port gave out energy is not passive)
         out["rkh_prediction_error"] = prediction_error(res)
-        out["passivity_tolerance"] += out["rkh_prediction_error"]      # RKH's one-sample f v T (``prediction_error``)
         out["passivity_margin_windowed1"] = -ex
         out["passivity_window1"] = out["passivity_window"]
         return out
@@ -336,6 +337,10 @@ def not_passive_reasons(m, cfg):
     from pspm.scenarios.conditions import held_violations
 
     out = [v.message for v in held_violations(cfg)]
+    pred = m.get("rkh_prediction_error")
+    if pred is not None and m["passivity_margin_windowed"] >= -(m["passivity_tolerance"] + pred):
+        out.append(f"RKH's passivity controller acts on the coming sample's predicted f v T: the port gave out up to "
+                   f"{pred:.4g} J over one sample (rkh_prediction_error) before the next sample's PC took it back")
     if cfg["mode"] == "wall" and not cfg["pspm"]["enabled"]:
         out.append("PSPM off (pspm.enabled = false: the plain wall, passive only by the device's own damping)")
     elif not cfg["pspm"]["enabled"]:
