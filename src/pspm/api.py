@@ -527,11 +527,14 @@ def compare(scenario, *, methods=None, seed=None, overrides=None, repeat=3, prog
         methods = parse_methods(methods if isinstance(methods, str) else ",".join(methods), key="methods")
     cfgs = resolve_methods(scenario, methods, ov, seed, key="methods")
     from pspm.sim import jitcache
+    from pspm.sim.precompile import compile_due
     from pspm.sim.run import compiles_due
 
-    due = compiles_due([(cfgs[m], m) for m in methods]) if not jitcache.told() else 0
-    if due:                            # one notice for the methods' compiles together
-        jitcache.announce(jitcache.estimate(due))
+    items = [(cfgs[m], m) for m in methods]
+    if not compile_due(items):         # two or more due: compiled in parallel processes (announced)
+        due = compiles_due(items) if not jitcache.told() else 0
+        if due:                        # one notice for the methods' compiles together
+            jitcache.announce(jitcache.estimate(due))
     results = {}
     for m in methods:
         res, metrics = run_method(cfgs[m], m, repeat=repeat)

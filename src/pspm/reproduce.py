@@ -669,6 +669,28 @@ def _show_compile(line):
     print(f" ({line})", end="", flush=True)
 
 
+def _precompile(names, compare_names, zwidth, seed):
+    """Compile what the steps will need and the cache lacks, in parallel processes (two or more
+    due on two or more CPUs, ``sim.precompile``), before the first step: the scenarios' own
+    methods, the comparison's and the Z-width's (the specialisations are per method and mode, so
+    one scenario of the comparison stands for all)."""
+    from pspm.comparison import DEFAULT_METHODS, resolve_methods
+    from pspm.scenarios import resolve
+    from pspm.sim.precompile import compile_due
+
+    items = [(resolve(n, seed=seed), None) for n in names]
+    names_c = COMPARE_SCENARIOS if compare_names is None else tuple(compare_names)
+    if names_c:
+        items += [(c, m) for m, c in resolve_methods(names_c[0], DEFAULT_METHODS, (), seed).items()]
+    if zwidth:
+        items += [(c, m) for m, c in resolve_methods("haptic-wall", ("pd", "pspm", "tdpa"), (), seed).items()]
+    t0 = time.perf_counter()
+    say = lambda n, w: print(f"[compile] {n} specialisations of the simulation core, {w} at a time ...", end="",
+                             flush=True)
+    if compile_due(items, progress=say):
+        print(f" {time.perf_counter() - t0:.1f} s", flush=True)
+
+
 def reproduce(out, *, seed=None, names=SCENARIOS, compare_names=None, zwidth=True):
     """Run the scenarios into ``out`` and write ``out/report.md``; True if every claim passes.
     ``compare_names``: the scenarios of the comparison section (None: ``COMPARE_SCENARIOS``; ()
@@ -688,6 +710,7 @@ def _reproduce(out, *, seed, names, compare_names, zwidth=True):
     verifier = find_verifier()
     runs, rows = {}, []
     t_all = time.perf_counter()
+    _precompile(names, compare_names, zwidth, seed)
     for i, name in enumerate(names):
         t0 = time.perf_counter()
         print(f"[{i + 1}/{len(names)}] {name} ...", end="", flush=True)
@@ -825,7 +848,8 @@ def zwidth_section(out):
                              s["rkh"]["boundary"], strict=True):
         kc, ke = 2 * (b - abs(q["B"])) / T, 2 * (b + q["B"]) / T
         agree = f"{100 * (q['K'] / kc - 1):+.1f} %" if kc > 0 and math.isfinite(q["K"]) else "-"
-        lines.append(f"| {q['B']:+.2f} | {fmt(q)} | {kc:.0f} | {agree} | {ke:.0f} | {fmt(qp)} | {fmt(qt)} | {fmt(qr)} |")
+        lines.append(f"| {q['B']:+.2f} | {fmt(q)} | {kc:.0f} | {agree} | {ke:.0f} | {fmt(qp)} | {fmt(qt)} | "
+                     f"{fmt(qr)} |")
     lines += ["", "For B <= 0, pd's boundary is Colgate's. For B > 0 it is the first-order b + B = K T / 2: "
               "Colgate's |B| there is a worst case at the Nyquist rate (alternating samples, straight "
               "between them) that a hand on an inertial device does not produce. PSPM's region beyond pd's is "
