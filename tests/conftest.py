@@ -7,6 +7,9 @@
 - ``run_cli``: ``pspm.cli.main`` in-process (the CLI's own code path, no subprocess start-up).
 - ``simulate_scenario``: resolve a shipped scenario with overrides and simulate it.
 - ``read_csv``: a run-directory CSV as (header, float array).
+- ``pytest_xdist_auto_num_workers``: the suite runs in two processes (``-n auto --dist loadfile``
+  in pyproject.toml), at most one per CPU: the real-time tests of a file run one after the
+  other, beside one other file's tests (this project's 2-core machine is what it was tested on).
 """
 import importlib.util
 import os
@@ -23,6 +26,11 @@ from pspm.sim import simulate
 
 VERIFY_RUN = Path(os.environ.get("PSPM_VERIFY_RUN", "") or
                   Path(__file__).resolve().parents[2] / "shared" / "tools" / "verify_run.py")
+
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto``: two worker processes, or one on a single CPU."""
+    return min(2, os.cpu_count() or 1)
+
 
 #: every scenario shipped with PSPM enabled (stabilize-off is the PSPM-off contrast)
 PSPM_SCENARIOS = ("contact", "contact-iir", "takeoff", "stabilize", "stabilize-echo", "contact-3dof",
