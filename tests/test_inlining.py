@@ -85,3 +85,49 @@ def test_a_function_called_from_python_is_not_lean():
     core.project(np.array([1.0]), np.array([0.0]), np.array([1.0]), 0.5, out)
     assert core.project.overloads
     assert not any(getattr(c.library, "_pspm_lean", False) for c in core.project.overloads.values())
+
+
+LOCK_CHILD = """
+import sys
+sys.path.insert(0, {dir!r})
+import pspm.core  # noqa: F401  (the cache lock)
+from tiny import f
+print("start", flush=True)
+print(f({arg}), flush=True)
+"""
+
+
+def test_a_cache_save_waits_for_the_lock_and_keeps_every_entry(tmp_path):
+    """While another process holds ``<index>.lock`` a compile's save waits; after it, the index
+    holds both specialisations (numba alone would pick a data file number without looking)."""
+    import fcntl
+    import os
+    import pickle
+    import subprocess
+    import sys
+    import time
+
+    assert inlining.CACHE_LOCK
+    (tmp_path / "tiny.py").write_text("from numba import njit\n\n\n@njit(cache=True)\ndef f(x):\n    return x + 1\n")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    run = lambda arg: subprocess.Popen([sys.executable, "-c", LOCK_CHILD.format(dir=str(tmp_path), arg=arg)],
+                                       env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = run("1.5")
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 0 and out.split() == ["start", "2.5"], err
+    (index,) = (tmp_path / "cache").rglob("*.nbi")
+    fd = os.open(f"{index}.lock", os.O_RDWR | os.O_CREAT)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        p = run("1")
+        assert p.stdout.readline().strip() == "start"
+        time.sleep(2.0)                      # the int compile is done long before; its save waits
+        assert p.poll() is None
+    finally:
+        os.close(fd)
+    out, err = p.communicate(timeout=300)
+    assert p.returncode == 0 and out.split() == ["2"], err
+    with open(index, "rb") as fh:
+        pickle.load(fh)
+        _, overloads = pickle.loads(fh.read())
+    assert len(overloads) == 2 and len(set(overloads.values())) == 2

@@ -27,6 +27,10 @@ or loses ``INTERNAL`` with its own file unchanged, clear the caches (``find src 
 the non-lean kind is harmless (the same code, emitted); a stale lean one under a function called
 from Python would have no code.
 
+**The cache under parallel compiles.**  numba's cache file of a function is not safe for two
+processes saving two of its specialisations at once (``_install_cache_lock``): each save and
+load holds a file lock beside the function's index.
+
 Applied once, at import, to numba's CPU code library (its ``_get_module_for_linking``, numba's
 hook for linking a compiled function into another; ``finalize``; its cache serialisation) and
 to numba's lowering pass (which creates the library); only functions of pspm's own modules (numba's
@@ -34,6 +38,8 @@ mangled names ``_ZN4pspm...``, module names ``pspm.``) are concerned, not their 
 nor numba's runtime.  Without those numba internals nothing is patched: the code stays correct,
 only slower to compile or to run.
 """
+
+import os
 
 _PREFIX = "_ZN4pspm"
 _LEAN = "pspm-lean"
@@ -151,12 +157,57 @@ def _install_lean(codegen, typed_passes):
     return True
 
 
+def _install_cache_lock(caching):
+    """numba's cache file of a function (``IndexDataCacheFile``) saves an entry as: read the
+    index, take the first free data file number, write the index, write the data.  Two processes
+    saving two specialisations of one function at once (the test suite's two workers, ``pspm
+    compare``'s compiles in parallel, a sweep's workers) can take the same number: one index
+    entry is lost, or an entry is left naming the other specialisation's data.  Here every save
+    holds an exclusive ``flock`` on ``<index>.lock`` beside the index, every load a shared one:
+    a save is whole before anyone reads it.  Without ``fcntl`` (not POSIX) nothing is patched."""
+    try:
+        import fcntl
+    except ImportError:                   # pragma: no cover
+        return False
+    cls = getattr(caching, "IndexDataCacheFile", None)
+    if cls is None or not all(hasattr(cls, a) for a in ("save", "load")):
+        return False                      # pragma: no cover
+    if getattr(cls.save, "_pspm_locked", False):
+        return True
+    orig_save, orig_load = cls.save, cls.load
+
+    def _locked(self, mode, fn, *args):
+        path = getattr(self, "_index_path", None)
+        try:
+            fd = os.open(f"{path}.lock", os.O_RDWR | os.O_CREAT, 0o666) if path else -1
+        except OSError:                   # an unwritable cache directory: numba's own behaviour
+            fd = -1
+        if fd < 0:
+            return fn(self, *args)
+        try:
+            fcntl.flock(fd, mode)
+            return fn(self, *args)
+        finally:
+            os.close(fd)                  # closing releases the lock
+
+    def save(self, key, data):
+        return _locked(self, fcntl.LOCK_EX, orig_save, key, data)
+
+    def load(self, key):
+        return _locked(self, fcntl.LOCK_SH, orig_load, key)
+
+    save._pspm_locked = True
+    cls.save, cls.load = save, load
+    return True
+
+
 def _install():
     try:
-        from numba.core import codegen, typed_passes
+        from numba.core import caching, codegen, typed_passes
     except ImportError:                   # pragma: no cover
-        return False, False
-    return _install_alwaysinline(codegen), _install_lean(codegen, typed_passes)
+        return False, False, False
+    return (_install_alwaysinline(codegen), _install_lean(codegen, typed_passes),
+            _install_cache_lock(caching))
 
 
-INSTALLED, LEAN = _install()
+INSTALLED, LEAN, CACHE_LOCK = _install()
