@@ -268,7 +268,8 @@ def test_resume_after_sigkill_runs_each_missing_run_once(dask_procs, spec_file, 
         _freeze_while_processing(dask_procs, c, "b", drv)       # the sweep cannot finish now
         deadline = time.monotonic() + HANG
         while not store.chunk_paths(out):
-            assert time.monotonic() < deadline and drv.poll() is None, f"no chunk written: {drv.stdout.read_text()[-2000:]} {drv.err()[-3000:]}"
+            assert time.monotonic() < deadline and drv.poll() is None, \
+                f"no chunk written: {drv.stdout.read_text()[-2000:]} {drv.err()[-3000:]}"
             time.sleep(0.01)
         os.killpg(drv.pid, signal.SIGKILL)
         drv.wait(timeout=HANG)
