@@ -147,8 +147,9 @@ def compile_due(items, announce=True, least=2, progress=None, here=True):
         except OSError:                    # pragma: no cover  (the worker died at start: the runs compile)
             pass
     try:
-        for cfg, method in (todo[0::w] if here else ()):   # ... and this one todo[0], todo[w], ...
-            _compile_one(cfg, method)
+        with jitcache.showing(lambda line: None):     # announced above: the drivers' notices unsaid
+            for cfg, method in (todo[0::w] if here else ()):   # ... and this one todo[0], todo[w], ...
+                _compile_one(cfg, method)
         for p in procs:
             p.wait()
     finally:
