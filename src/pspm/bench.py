@@ -23,6 +23,7 @@ efficiency against the same runs timed one after the other in this process.
 """
 import os
 import socket
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -155,16 +156,23 @@ def cold_start(name):
 #: ``pspm bench --cold``'s targets: name -> (the ``pspm`` command, the target whose cache it
 #: starts from (None: an empty one), what it needs).  ``startup`` compiles nothing (the CLI's own
 #: start-up, for scale); ``compare-after`` is the first ``pspm compare contact`` after a first
-#: ``pspm run contact`` (its cache), the others each start from an empty cache.
+#: ``pspm run contact`` (its cache; its methods' compiles in parallel processes, ``sim.precompile``),
+#: ``compare-after-serial`` the same one after the other (``PSPM_COMPILE_PROCESSES=1``), the others
+#: each start from an empty cache.  The environment a target sets: ``COLD_ENV``.
 COLD_TARGETS = {
     "startup": (["list"], None, None),
     "contact": (["run", "contact", "--no-plot"], None, None),
     "compare-after": (["compare", "contact", "--no-plot", "--repeat", "1"], "contact", None),
+    "compare-after-serial": (["compare", "contact", "--no-plot", "--repeat", "1"], "contact", None),
     "haptic-push": (["run", "haptic-push", "--no-plot"], None, None),
     **{f"method-{m}": (["compare", "contact", "--methods", m, "--no-plot", "--repeat", "1"], None, None)
        for m in ("pspm", "pd", "tdpa", "wave", "tank")},
     "mj-wall": (["run", "mj-wall", "--no-plot"], None, "mujoco"),
 }
+
+
+#: the environment variables a target of ``COLD_TARGETS`` runs with
+COLD_ENV = {"compare-after-serial": {"PSPM_COMPILE_PROCESSES": "1"}}
 
 
 def _children_cpu():
@@ -174,12 +182,13 @@ def _children_cpu():
     return r.ru_utime + r.ru_stime
 
 
-def cold_run(argv, cache_dir, out):
-    """Wall and CPU seconds (user + system) of ``pspm ARGV --out OUT`` in a fresh interpreter with
-    ``NUMBA_CACHE_DIR=cache_dir``, and the compile notice it printed to stderr (None: none)."""
+def cold_run(argv, cache_dir, out, env=None):
+    """Wall and CPU seconds (user + system, its children's included) of ``pspm ARGV --out OUT`` in
+    a fresh interpreter with ``NUMBA_CACHE_DIR=cache_dir`` (and ``env``), and the compile notice
+    it printed to stderr (None: none)."""
     from pspm.sim.jitcache import WORDS
 
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache_dir))
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache_dir), **(env or {}))
     cmd = [sys.executable, "-m", "pspm", *argv] + ([] if argv == ["list"] else ["--out", str(out)])
     c0, t0 = _children_cpu(), time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True, env=env)
@@ -219,8 +228,9 @@ def cold_bench(only=None, progress=None):
                 if base not in caches:                 # its starting cache, not timed
                     caches[base] = os.path.join(tmp, f"cache-{base}")
                     cold_run(COLD_TARGETS[base][0], caches[base], os.path.join(tmp, f"out-{base}"))
-                cache = caches[base]
-            r = cold_run(argv, cache, os.path.join(tmp, f"out-{name}"))
+                cache = os.path.join(tmp, f"cache-{name}")       # a copy: each target starts from the same
+                shutil.copytree(caches[base], cache)
+            r = cold_run(argv, cache, os.path.join(tmp, f"out-{name}"), COLD_ENV.get(name))
             r["cache"] = "empty" if base is None else f"{base}'s"
             res["targets"][name] = r
             caches.setdefault(name, cache)

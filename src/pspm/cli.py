@@ -530,8 +530,8 @@ def _parser():
                    help="instead: the compile time of first runs (contact, pspm compare's methods, haptic-push, "
                    "a MuJoCo scene), each in a fresh process with an empty numba cache, wall and CPU seconds")
     b.add_argument("--only", default=None, metavar="T1,T2",
-                   help="with --cold: only these targets (startup, contact, compare-after, haptic-push, "
-                   "method-M, mj-wall)")
+                   help="with --cold: only these targets (startup, contact, compare-after, compare-after-serial "
+                   "(PSPM_COMPILE_PROCESSES=1), haptic-push, method-M, mj-wall)")
     b.add_argument("--runs", type=int, default=10000, help="runs of the --sweep bench")
     b.add_argument("--duration", type=_duration_arg(), default=20.0,
                    help="simulated seconds per run of the --sweep bench")
