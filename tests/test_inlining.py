@@ -98,8 +98,9 @@ print(f({arg}), flush=True)
 
 
 def test_a_cache_save_waits_for_the_lock_and_keeps_every_entry(tmp_path):
-    """While another process holds ``<index>.lock`` a compile's save waits; after it, the index
-    holds both specialisations (numba alone would pick a data file number without looking)."""
+    """While another process holds ``<index>.lock`` a compile's save waits (a load does not); after
+    it, the index holds both specialisations, each naming its own data file (numba alone would
+    pick a data file number without looking)."""
     import fcntl
     import os
     import pickle
@@ -122,6 +123,10 @@ def test_a_cache_save_waits_for_the_lock_and_keeps_every_entry(tmp_path):
         p = run("1")
         assert p.stdout.readline().strip() == "start"
         time.sleep(2.0)                      # the int compile is done long before; its save waits
+        assert p.poll() is None
+        q = run("1.5")                       # a load of the cached float specialisation: no wait
+        out, err = q.communicate(timeout=300)
+        assert q.returncode == 0 and out.split() == ["start", "2.5"], err
         assert p.poll() is None
     finally:
         os.close(fd)

@@ -28,8 +28,8 @@ the non-lean kind is harmless (the same code, emitted); a stale lean one under a
 from Python would have no code.
 
 **The cache under parallel compiles.**  numba's cache file of a function is not safe for two
-processes saving two of its specialisations at once (``_install_cache_lock``): each save and
-load holds a file lock beside the function's index.
+processes saving two of its specialisations at once (``_install_cache_lock``): each save holds
+a file lock beside the function's index and writes its data before the index names it.
 
 Applied once, at import, to numba's CPU code library (its ``_get_module_for_linking``, numba's
 hook for linking a compiled function into another; ``finalize``; its cache serialisation) and
@@ -162,42 +162,50 @@ def _install_cache_lock(caching):
     index, take the first free data file number, write the index, write the data.  Two processes
     saving two specialisations of one function at once (the test suite's two workers, ``pspm
     compare``'s compiles in parallel, a sweep's workers) can take the same number: one index
-    entry is lost, or an entry is left naming the other specialisation's data.  Here every save
-    holds an exclusive ``flock`` on ``<index>.lock`` beside the index, every load a shared one:
-    a save is whole before anyone reads it.  Without ``fcntl`` (not POSIX) nothing is patched."""
+    entry is lost, or an entry is left naming the other specialisation's data.  Here a save holds
+    an exclusive ``flock`` on ``<index>.lock`` beside the index, and writes the data before the
+    index names it: a load (numba's own, no lock: a stopped process never holds up a reader) finds
+    only whole entries.  Without ``fcntl`` or these numba internals nothing is patched."""
     try:
         import fcntl
     except ImportError:                   # pragma: no cover
         return False
     cls = getattr(caching, "IndexDataCacheFile", None)
-    if cls is None or not all(hasattr(cls, a) for a in ("save", "load")):
+    need = ("save", "_load_index", "_save_index", "_save_data", "_data_name")
+    if cls is None or not all(hasattr(cls, a) for a in need):
         return False                      # pragma: no cover
     if getattr(cls.save, "_pspm_locked", False):
         return True
-    orig_save, orig_load = cls.save, cls.load
+    orig_save = cls.save
 
-    def _locked(self, mode, fn, *args):
+    def save(self, key, data):
         path = getattr(self, "_index_path", None)
         try:
             fd = os.open(f"{path}.lock", os.O_RDWR | os.O_CREAT, 0o666) if path else -1
         except OSError:                   # an unwritable cache directory: numba's own behaviour
             fd = -1
         if fd < 0:
-            return fn(self, *args)
+            return orig_save(self, key, data)
         try:
-            fcntl.flock(fd, mode)
-            return fn(self, *args)
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            overloads = self._load_index()
+            name = overloads.get(key)
+            if name is not None:          # the same specialisation again: its file rewritten whole
+                self._save_data(name, data)
+                return None
+            used, i = set(overloads.values()), 1
+            while self._data_name(i) in used:
+                i += 1
+            name = self._data_name(i)
+            self._save_data(name, data)   # the data first, then the index that names it
+            overloads[key] = name
+            self._save_index(overloads)
+            return None
         finally:
             os.close(fd)                  # closing releases the lock
 
-    def save(self, key, data):
-        return _locked(self, fcntl.LOCK_EX, orig_save, key, data)
-
-    def load(self, key):
-        return _locked(self, fcntl.LOCK_SH, orig_load, key)
-
     save._pspm_locked = True
-    cls.save, cls.load = save, load
+    cls.save = save
     return True
 
 
