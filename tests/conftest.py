@@ -7,24 +7,12 @@
 - ``run_cli``: ``pspm.cli.main`` in-process (the CLI's own code path, no subprocess start-up).
 - ``simulate_scenario``: resolve a shipped scenario with overrides and simulate it.
 - ``read_csv``: a run-directory CSV as (header, float array).
-- ``pytest_xdist_auto_num_workers``: the suite runs in two processes (``-n auto --dist loadfile``
-  in pyproject.toml), at most one per CPU: the real-time tests of a file run one after the
-  other, beside one other file's tests (this project's 2-core machine is what it was tested on).
-- ``_alone_if_exclusive``: the tests of ``EXCLUSIVE`` files (their helper processes keep time: a
-  user-space NFQUEUE delayer, Dask workers frozen and killed on cue) run with the other worker
-  idle between two of its tests; the others share the machine.
 """
 import importlib.util
 import os
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
-
-try:
-    import fcntl
-except ImportError:                   # not POSIX: the exclusive files share the machine too
-    fcntl = None
 
 import numpy as np
 import pytest
@@ -35,40 +23,6 @@ from pspm.sim import simulate
 
 VERIFY_RUN = Path(os.environ.get("PSPM_VERIFY_RUN", "") or
                   Path(__file__).resolve().parents[2] / "shared" / "tools" / "verify_run.py")
-
-#: test files whose tests run with no other test running (``_alone_if_exclusive``): beside another
-#: worker's compiles their helpers missed their marks (a cold CI run, 2026-12-20: the NFQUEUE
-#: delayer passed no datagram before the sides gave up; a Dask sweep wrote no chunk in 180 s)
-EXCLUSIVE = frozenset({"test_netns.py", "test_sweep_cluster.py"})
-_LOCKS = Path(tempfile.gettempdir()) / f"pspm-tests-{os.getuid()}"
-
-
-@pytest.fixture(autouse=True)
-def _alone_if_exclusive(request):
-    """With several workers (pytest-xdist): an ``EXCLUSIVE`` file's test holds the suite's lock
-    alone, any other test shares it.  A turnstile first: a worker waiting to run alone lets no
-    new shared holder in, so it runs as soon as the other worker's current test ends."""
-    if not os.environ.get("PYTEST_XDIST_WORKER") or fcntl is None:
-        yield
-        return
-    alone = request.node.path.name in EXCLUSIVE
-    with open(f"{_LOCKS}.turnstile", "a") as turn, open(f"{_LOCKS}.lock", "a") as lock:
-        fcntl.flock(turn, fcntl.LOCK_EX)
-        if not alone:
-            fcntl.flock(turn, fcntl.LOCK_UN)
-        fcntl.flock(lock, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
-        try:
-            yield
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
-            if alone:
-                fcntl.flock(turn, fcntl.LOCK_UN)
-
-
-def pytest_xdist_auto_num_workers(config):
-    """``-n auto``: two worker processes, or one on a single CPU."""
-    return min(2, os.cpu_count() or 1)
-
 
 #: every scenario shipped with PSPM enabled (stabilize-off is the PSPM-off contrast)
 PSPM_SCENARIOS = ("contact", "contact-iir", "takeoff", "stabilize", "stabilize-echo", "contact-3dof",

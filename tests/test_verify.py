@@ -108,7 +108,7 @@ def test_a_missing_checker_skips_or_fails_in_ci(ci, outcome, tmp_path):
 
     env = dict(os.environ, CI=ci, PSPM_VERIFY_RUN=str(tmp_path / "nowhere" / "verify_run.py"))
     test = Path(__file__).with_name("test_verify.py")
-    p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-n", "0", "-p", "no:cacheprovider", "-rs",
+    p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rs",
                         f"{test}::test_verify_run_rejects_pspm_off_and_tampered_runs"], env=env,
                        capture_output=True, text=True, timeout=300, cwd=test.parent.parent)
     assert f"1 {outcome}" in p.stdout, p.stdout[-2000:]
