@@ -160,8 +160,8 @@ def _install_lean(codegen, typed_passes):
 def _install_cache_lock(caching):
     """numba's cache file of a function (``IndexDataCacheFile``) saves an entry as: read the
     index, take the first free data file number, write the index, write the data.  Two processes
-    saving two specialisations of one function at once (the test suite's two workers, ``pspm
-    compare``'s compiles in parallel, a sweep's workers) can take the same number: one index
+    saving two specialisations of one function at once (``pspm compare``'s and ``pspm
+    reproduce``'s compiles in parallel, a sweep's workers) can take the same number: one index
     entry is lost, or an entry is left naming the other specialisation's data.  Here a save holds
     an exclusive ``flock`` on ``<index>.lock`` beside the index, and writes the data before the
     index names it: a load (numba's own, no lock: a stopped process never holds up a reader) finds

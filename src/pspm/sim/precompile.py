@@ -10,8 +10,8 @@ interpreters that import pspm alone; numba's
 ``Dispatcher.compile`` of the signature the run's arguments have, which saves it to numba's
 cache; a MuJoCo VE: a 50 ms run of its scene); the runs then load them from the cache.  The same
 code, compiled once each: only the wall time changes, divided by the CPUs (on this project's
-2-core machine, ``pspm compare contact`` after ``pspm run contact``: the four other methods'
-compiles in two processes).  One due, or one CPU: nothing is done here (the run compiles it,
+2-core machine, ``pspm compare contact`` after ``pspm run contact``: the three other methods'
+specialisations, tdpa, wave and tank, compiled in two processes).  One due, or one CPU: nothing is done here (the run compiles it,
 as before).  ``PSPM_COMPILE_PROCESSES=1`` turns it off.  May import numpy, numba, pspm.coupling,
 pspm.sim and the standard library.
 """
