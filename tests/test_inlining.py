@@ -90,7 +90,8 @@ def test_a_function_called_from_python_is_not_lean():
 LOCK_CHILD = """
 import sys
 sys.path.insert(0, {dir!r})
-import pspm.core  # noqa: F401  (the cache lock)
+import pspm.core.inlining  # (the cache lock)
+pspm.core.inlining.LOCK_WAIT = {wait}
 from tiny import f
 print("start", flush=True)
 print(f({arg}), flush=True)
@@ -111,7 +112,8 @@ def test_a_cache_save_waits_for_the_lock_and_keeps_every_entry(tmp_path):
     assert inlining.CACHE_LOCK
     (tmp_path / "tiny.py").write_text("from numba import njit\n\n\n@njit(cache=True)\ndef f(x):\n    return x + 1\n")
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
-    run = lambda arg: subprocess.Popen([sys.executable, "-c", LOCK_CHILD.format(dir=str(tmp_path), arg=arg)],
+    run = lambda arg: subprocess.Popen([sys.executable, "-c", LOCK_CHILD.format(dir=str(tmp_path), arg=arg,
+                                                                                wait=60.0)],
                                        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     p = run("1.5")
     out, err = p.communicate(timeout=300)
@@ -136,3 +138,34 @@ def test_a_cache_save_waits_for_the_lock_and_keeps_every_entry(tmp_path):
         pickle.load(fh)
         _, overloads = pickle.loads(fh.read())
     assert len(overloads) == 2 and len(set(overloads.values())) == 2
+
+
+def test_a_cache_save_behind_a_stopped_holder_gives_up_and_the_run_goes_on(tmp_path):
+    """A holder of ``<index>.lock`` that never lets go (a SIGSTOPped Dask worker in the middle of
+    its save): a compile's save waits ``LOCK_WAIT`` and then leaves its entry unsaved; the run
+    returns its result, and the index keeps only what it had."""
+    import fcntl
+    import os
+    import pickle
+    import subprocess
+    import sys
+
+    (tmp_path / "tiny.py").write_text("from numba import njit\n\n\n@njit(cache=True)\ndef f(x):\n    return x + 1\n")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    run = lambda arg, wait: subprocess.run([sys.executable, "-c", LOCK_CHILD.format(dir=str(tmp_path), arg=arg,
+                                                                                     wait=wait)],
+                                           env=env, capture_output=True, text=True, timeout=300)
+    p = run("1.5", 60.0)
+    assert p.returncode == 0 and p.stdout.split() == ["start", "2.5"], p.stderr
+    (index,) = (tmp_path / "cache").rglob("*.nbi")
+    fd = os.open(f"{index}.lock", os.O_RDWR | os.O_CREAT)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)       # held for the whole of the next run
+        p = run("1", 0.3)
+        assert p.returncode == 0 and p.stdout.split() == ["start", "2"], p.stderr
+    finally:
+        os.close(fd)
+    with open(index, "rb") as fh:
+        pickle.load(fh)
+        _, overloads = pickle.loads(fh.read())
+    assert len(overloads) == 1                # the int specialisation was not saved

@@ -29,7 +29,8 @@ from Python would have no code.
 
 **The cache under parallel compiles.**  numba's cache file of a function is not safe for two
 processes saving two of its specialisations at once (``_install_cache_lock``): each save holds
-a file lock beside the function's index and writes its data before the index names it.
+a file lock beside the function's index (waiting ``LOCK_WAIT`` at most, then leaving the entry unsaved) and
+writes its data before the index names it.
 
 Applied once, at import, to numba's CPU code library (its ``_get_module_for_linking``, numba's
 hook for linking a compiled function into another; ``finalize``; its cache serialisation) and
@@ -40,9 +41,15 @@ only slower to compile or to run.
 """
 
 import os
+import time
 
 _PREFIX = "_ZN4pspm"
 _LEAN = "pspm-lean"
+
+#: a cache save waits this long at most for another process's save [s]; then it leaves its
+#: compile uncached (a SIGSTOPped or stuck holder must never hold up a run: a frozen Dask
+#: worker's save held every other worker's for good)
+LOCK_WAIT = 10.0
 
 #: the decorator options of a pspm function only ever called from compiled code
 INTERNAL = dict(no_cpython_wrapper=True, no_cfunc_wrapper=True)
@@ -165,7 +172,9 @@ def _install_cache_lock(caching):
     entry is lost, or an entry is left naming the other specialisation's data.  Here a save holds
     an exclusive ``flock`` on ``<index>.lock`` beside the index, and writes the data before the
     index names it: a load (numba's own, no lock: a stopped process never holds up a reader) finds
-    only whole entries.  Without ``fcntl`` or these numba internals nothing is patched."""
+    only whole entries.  A save waits ``LOCK_WAIT`` seconds at most: past that it saves nothing
+    (the compile is kept in the process, and compiled again by the next one), never waiting on a
+    holder that was stopped with the lock.  Without ``fcntl`` or these numba internals nothing is patched."""
     try:
         import fcntl
     except ImportError:                   # pragma: no cover
@@ -187,7 +196,15 @@ def _install_cache_lock(caching):
         if fd < 0:
             return orig_save(self, key, data)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX)
+            deadline = time.monotonic() + LOCK_WAIT
+            while True:
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    break
+                except BlockingIOError:
+                    if time.monotonic() >= deadline:
+                        return None       # the holder is stopped or stuck: this compile stays uncached
+                    time.sleep(0.005)
             overloads = self._load_index()
             name = overloads.get(key)
             if name is not None:          # the same specialisation again: its file rewritten whole
