@@ -1,6 +1,7 @@
 """``tdpa.kind = "rkh"`` in haptic mode: Ryu, Kwon & Hannaford's passivity observer and controller
 at the device port, both set-positions plain as pd's (``coupling.rkh_haptic``); its storage, its
-refusals, ``pspm run --method`` and ``pspm compare`` on a haptic scenario."""
+refusals, ``pspm run --method`` and ``pspm compare`` on a haptic scenario (a MuJoCo VE's:
+tests/test_rkh_mujoco.py)."""
 import json
 
 import numpy as np
@@ -141,13 +142,11 @@ def test_refusals_are_one_line(tmp_path, capsys):
         resolve("contact", [("tdpa.kind", "rkh")], method="tdpa")
     with pytest.raises(ConfigError, match=r"^mode: 'haptic' runs with the methods pspm, pd, tdpa"):
         resolve("haptic-push", method="wave")
-    for argv, keys in ((["haptic-push", "--method", "tdpa"], ("tdpa.kind", "'rkh'", "'channel'")),
-                       (["mj-wall", "--method", "tdpa", "--set", "tdpa.kind=rkh"], ("ve.engine", "'proxy'"))):
-        out = tmp_path / argv[0]
-        assert run_cli("run", *argv, "--out", out, "--no-plot") == 2
-        err = capsys.readouterr().err.strip()
-        assert len(err.splitlines()) == 1 and all(k in err for k in keys), err
-        assert not out.exists()
+    out = tmp_path / "haptic-push"
+    assert run_cli("run", "haptic-push", "--method", "tdpa", "--out", out, "--no-plot") == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and all(k in err for k in ("tdpa.kind", "'rkh'", "'channel'")), err
+    assert not out.exists()
     from pspm.sim.run import measure
 
     with pytest.raises(ConfigError, match="^method: 'tdpa' in mode 'haptic' runs with logs only"):
@@ -194,8 +193,8 @@ def test_compare_on_a_haptic_scenario_runs_pspm_pd_and_rkh(cmp, runs, tmp_path):
 
 @pytest.mark.parametrize("argv,keys", [
     (["haptic-push", "--methods", "pd,wave"], ("'wave'", "mode 'haptic'", "pspm, pd, tdpa")),
-    (["mj-wall"], ("ve.engine",)),
-], ids=["wave", "mujoco"])
+    (["mj-wall", "--methods", "pd,tank"], ("'tank'", "mode 'haptic'", "pspm, pd, tdpa")),
+], ids=["wave", "mujoco-tank"])
 def test_compare_refuses_what_does_not_apply_in_one_line(argv, keys, tmp_path, capsys):
     out = tmp_path / "c"
     assert run_cli("compare", *argv, "--out", out) == 2

@@ -487,7 +487,7 @@ def compare(scenario, *, methods=None, seed=None, overrides=None, repeat=3, prog
     every config is validated before anything runs.  On a wall (``mode = "wall"``) the methods
     that apply are ``pd`` (the plain wall), ``pspm`` and ``tdpa`` (run as ``tdpa.kind = "rkh"``,
     labelled ``rkh`` in the rows), whose rows are ``pspm.analysis.compare.WALL_COLUMNS``; in
-    haptic mode (the point proxy, ``ve.engine = "proxy"``) ``pspm``, ``pd`` and ``tdpa`` (as
+    haptic mode (the point proxy or a MuJoCo VE, ``ve.engine``) ``pspm``, ``pd`` and ``tdpa`` (as
     ``rkh`` at the device port), rows ``pspm.analysis.compare.HAPTIC_COLUMNS``.
 
     Parameters
@@ -516,7 +516,7 @@ def compare(scenario, *, methods=None, seed=None, overrides=None, repeat=3, prog
     ------
     ConfigError
         A bad scenario, method, key or value (one line), a method that does not apply to a wall
-        or to haptic mode, or a MuJoCo VE.
+        or to haptic mode.
     """
     from pspm.comparison import default_methods, parse_methods, resolve_methods, run_method, scenario_mode
 

@@ -26,7 +26,7 @@ WALL_METHODS = ("pd", "pspm", "tdpa")
 #: keys a method gets on a wall before the user's (tdpa on a wall is RKH's)
 WALL_OVERRIDES = {"tdpa": (("tdpa.kind", "rkh"),)}
 #: the methods that apply to haptic mode (the device and the VE's proxy, Sec. IV): PSPM, pd, and
-#: tdpa as RKH's PO/PC at the device port (labelled rkh); the point proxy only (``ve.engine``)
+#: tdpa as RKH's PO/PC at the device port (labelled rkh); the point proxy or a MuJoCo VE
 HAPTIC_METHODS = tuple(m for m in METHODS if METHODS[m].haptic)
 #: keys a method gets in haptic mode before the user's (tdpa there is RKH's)
 HAPTIC_OVERRIDES = {"tdpa": (("tdpa.kind", "rkh"),)}
@@ -82,7 +82,7 @@ def resolve_methods(scenario, methods, overrides=(), seed=None, *, key="--method
     routed to it alone (a key of a method not compared is an error) and the method's own
     settings (``pd``: pspm.enabled = false) last.  On a wall (mode wall) only ``WALL_METHODS``
     apply, in haptic mode ``HAPTIC_METHODS`` (another is a ``ConfigError`` naming ``key``), tdpa
-    with ``tdpa.kind = "rkh"`` in both; haptic mode with the point proxy (``ve.engine``)."""
+    with ``tdpa.kind = "rkh"`` in both; haptic mode with the point proxy or a MuJoCo VE."""
     from pspm.coupling import METHOD_TABLES
     from pspm.scenarios import ConfigError, resolve
 
@@ -106,19 +106,25 @@ def resolve_methods(scenario, methods, overrides=(), seed=None, *, key="--method
     for m in methods:
         ov = [item for item in overrides if owner.get(id(item), m) == m]
         first = list(first_keys.get(m, ()))
-        cfg = resolve(scenario, [*first, *ov, *METHODS[m].overrides], seed=seed, method=m)
-        if cfg["mode"] == "haptic" and cfg["ve"]["engine"] != "proxy":
-            raise ConfigError(f"ve.engine: pspm compare runs haptic scenarios with the point proxy (ve.engine = "
-                              f"'proxy'), got {cfg['ve']['engine']!r}; a MuJoCo VE runs with pspm run")
-        cfgs[m] = cfg
+        cfgs[m] = resolve(scenario, [*first, *ov, *METHODS[m].overrides], seed=seed, method=m)
     return cfgs
 
 
 def core_time(cfg, method, repeat=3):
     """Best wall time [s] of the compiled loop of ``method`` on ``cfg`` without logs (after a
-    warm-up run: compile or cache load)."""
+    warm-up run: compile or cache load); a MuJoCo VE, which steps its world in Python and runs
+    with its logs only: the whole driver's (``sim.mujoco_ve``: the device's compiled chunks,
+    MuJoCo's substeps and the audit), as ``pspm bench`` times ``mj-box``."""
     from pspm.sim import engine, run
 
+    if cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco":
+        best = float("inf")
+        for i in range(max(1, repeat) + 1):
+            t0 = time.perf_counter()
+            run.simulate(cfg, method)
+            if i:                    # the first: compile or cache load
+                best = min(best, time.perf_counter() - t0)
+        return best
     if cfg["mode"] == "wall":        # the wall's own driver: a fresh state each run (it mutates it)
         from pspm.sim import wall
 

@@ -22,7 +22,8 @@ every sample; the samples-done part alone (``E_port``) dips below 0 by what the 
 f v T mispredicted, which the next sample's PC takes back.
 
 In pspm it runs on the servo-rate wall (``pspm.sim.wall``, ``tdpa.kind = "rkh"``): the plain wall's
-force, then the PC.  With a saturated actuator the damper may be clipped: the observer books the
+force, then the PC; and at the haptic device's port before the point proxy
+(``coupling.rkh_haptic``) or a MuJoCo VE (``sim.device``).  With a saturated actuator the damper may be clipped: the observer books the
 force applied, and can then be negative (a margin, never hidden).  Pure, no state of its own:
 the driver holds E_obs.  Units: [N], [m/s], [s], [J].  May import: numpy, numba.
 """

@@ -148,18 +148,37 @@ def results(md, P, S, t, log):
     """The ``results`` adapter (``registry.Method``): no events, no energy in the packets, the
     per-tick log of the device port as the wall's (``tdpa.csv``: t, E_obs, E_port, alpha) and its
     totals (E_obs's minimum and final value, the PC's ticks and what its damper took)."""
-    n = md.K.shape[1]
-    m = S.sent_x.shape[1]
-    eo, ep = S.sEo, S.sEp
+    return port_results(t, S.sEo, S.sEp, S.sal, float(S.sc[0, SC_TAKEN]), int(S.n_pc[0]), md.K.shape[1],
+                        S.sent_x.shape[1])
+
+
+def port_results(t, eo, ep, al, taken, n_pc, n, m):
+    """RKH's ``MethodResults`` at the device port from its logs, for every haptic driver (this
+    module's loop, the MuJoCo VE's device chunks, ``sim.mujoco_ve``).
+
+    Parameters
+    ----------
+    t : ndarray, shape (N,)
+        The servo times [s].
+    eo, ep, al : ndarray, shape (N,)
+        Per tick E_obs(n) (the ticks done and this tick's f v T) [J], E_port (the ticks done) [J]
+        and the PC's damping alpha [N s/m].
+    taken : float
+        What the PC's damper took, sum alpha v^2 T [J].
+    n_pc : int
+        Ticks the PC acted.
+    n, m : int
+        Axes; packets per side (the width of ``sent_dE``, all zeros: no energy in the packets).
+    """
     deficit = float(max(0.0, -eo.min()))
     acct = np.zeros((2, 4))
     acct[0, 2], acct[0, 3] = deficit, float(max(0.0, -eo[-1]))
     mlog = {"table": {"t": np.asarray(t, float).copy(), "E_obs": eo.copy(), "E_port": ep.copy(),
-                      "alpha": S.sal.copy()},
+                      "alpha": al.copy()},
             "totals": {"E_obs_min": [float(eo.min()), 0.0], "E_obs_final": [float(eo[-1]), 0.0],
                        "E_port_min": [float(ep.min()), 0.0],
                        # what the PC's damper took, sum alpha v^2 T (``analysis.compare``'s mechanism energy)
-                       "withheld": [float(S.sc[0, SC_TAKEN]), 0.0],
-                       "pc_ticks": [int(S.n_pc[0]), 0], "debt_max": [deficit, 0.0],
+                       "withheld": [float(taken), 0.0],
+                       "pc_ticks": [int(n_pc), 0], "debt_max": [deficit, 0.0],
                        "debt_final": [float(acct[0, 3]), 0.0]}}
     return MethodResults([no_events(n), no_events(n)], np.zeros((2, m)), np.zeros((2, 3)), acct, mlog)

@@ -266,7 +266,8 @@ def results(md, P, S, t):
 
 #: ``tdpa.kind``: the channel's observers of teleoperation (this module), or the port observer and
 #: controller of Ryu, Kwon & Hannaford at a device port (``coupling.rkh``: a servo-rate wall, mode
-#: wall, ``sim.wall``; the haptic device before the proxy, mode haptic, ``coupling.rkh_haptic``)
+#: wall, ``sim.wall``; the haptic device before the proxy, mode haptic, ``coupling.rkh_haptic``, or
+#: before a MuJoCo VE, ``sim.device``)
 TDPA_KINDS = ("channel", "rkh")
 
 
@@ -281,8 +282,8 @@ _channel_results = logged_results(sent_energy, results)
 
 
 def check(cfg):
-    """``tdpa.kind`` against the mode (``rkh``: modes wall and haptic, the point proxy only; modes
-    wall and haptic: ``rkh`` only); the default kind left out of the resolved config, as it always
+    """``tdpa.kind`` against the mode (``rkh``: modes wall and haptic, with either VE; modes wall
+    and haptic: ``rkh`` only); the default kind left out of the resolved config, as it always
     was."""
     from pspm.schema import ConfigError
 
@@ -296,10 +297,6 @@ def check(cfg):
     if mode not in ("wall", "haptic") and kind == "rkh":
         raise ConfigError(f"tdpa.kind: 'rkh' runs in mode = 'wall' or 'haptic' only (a device port), "
                           f"got mode = {mode!r}")
-    if mode == "haptic" and cfg["ve"]["engine"] != "proxy":
-        raise ConfigError(f"ve.engine: tdpa (tdpa.kind = 'rkh') runs with the point proxy only (ve.engine = "
-                          f"'proxy'); the MuJoCo VE's driver runs PSPM's side controller (pspm, pd), got "
-                          f"{cfg['ve']['engine']!r}")
     if kind == "channel":
         del cfg["tdpa"]["kind"]
 
@@ -310,7 +307,7 @@ DECLARED = (Method(
     results=_results, table="tdpa", log="tdpa.csv", check=check, haptic=True,
     specs={
         "tdpa.kind": Spec("choice", "channel", "tdpa: 'channel' (the channel's observers and series dampers on the "
-                          "set-positions, teleoperation) or 'rkh' (modes wall and haptic, the point proxy: the "
+                          "set-positions, teleoperation) or 'rkh' (modes wall and haptic, either VE: the "
                           "passivity observer at the device port and a variable damper on its force in the same "
                           "sample, Ryu, Kwon & Hannaford; in haptic mode both set-positions plain, as pd's)",
                           choices=TDPA_KINDS),

@@ -9,11 +9,19 @@ an accepted packet or a due charge, the control (2)), a packet every network per
 control saturated and held, the operator (``hand_tick``) and the plant over the tick
 (``plant_tick``).  No second copy of the side rule: every step of it is ``core.side``'s.
 
+With ``rkh`` (``tdpa.kind = "rkh"``, the side controller plain: PSPM off) the control (2) then
+gets Ryu, Kwon & Hannaford's passivity observer and controller at the device port, the one copy
+of the rule (``coupling.rkh``), as ``coupling.rkh_haptic`` and the servo-rate wall
+(``sim.wall``) run it: the PO books what the force applied over the tick just ended put into
+everything behind the port, -u . (x^(k+1) - x^(k)) from the readings (``rkh_observe``), and in
+the same tick the PC adds the damper -alpha v^ when that energy plus this tick's f v T would be
+negative (``rkh_force``).  Without it not one operation of the tick changes.
+
 Parameters and state are two named records (``DeviceModel``, ``DeviceData``: numba accepts
 namedtuples of arrays), each holding the side controller's record (``side``: ``SideParams``,
 ``SideState``); the device's own scalars live in small arrays (``D_*``, ``I_*`` index them) so
 the compiled call updates them in place.  May import: numpy, numba, pspm.core,
-pspm.dynamics, pspm.network.
+pspm.dynamics, pspm.network, pspm.coupling.
 """
 from collections import namedtuple
 
@@ -22,6 +30,7 @@ from numba import njit
 
 from pspm.core import side
 from pspm.core.sampled import force_change_bound
+from pspm.coupling.rkh import rkh_force, rkh_observe
 from pspm.dynamics.interaction import hand_tick, operator_force, wall_force
 from pspm.dynamics.plant import plant_tick
 from pspm.dynamics.robots import kinetic_energy
@@ -31,28 +40,33 @@ from pspm.network.channel import ACCEPT, DUPLICATE, classify
 # receiver counters of one direction (int64 array)
 C_PTR, C_NEWEST, C_ARRIVED, C_ACCEPTED, C_STALE, C_DUP, C_FIRST, C_LAST = range(8)
 N_C = 8
-# the device's own float scalars: its port work, the operator phase's start
-D_W, D_T0 = range(2)
-N_D = 2
-# the device's int scalars
-I_PH, I_GRASP, I_SAT = range(3)
-N_I = 3
+# the device's own float scalars: its port work, the operator phase's start; with ``rkh`` the
+# PO's energy of the ticks done (E_port) and what the PC's damper took (sum alpha v^2 T, its own
+# estimate)
+D_W, D_T0, D_EPORT, D_TAKEN = range(4)
+N_D = 4
+# the device's int scalars: the operator phase, grasping, saturated ticks, ticks the PC acted
+I_PH, I_GRASP, I_SAT, I_PC = range(4)
+N_I = 4
 # the device's vectors (rows of an (N_V, n) array)
 V_R, V_VR, V_RPREV, V_TAU, V_U, V_PUSH, V_START, V_XH, V_VH, V_XS0 = range(10)
 N_V = 10
 
 #: parameters of the device and its controller (fixed during a run); ``side`` the controller's
-#: ``core.side.SideParams`` (``sim.model.side_params``)
+#: ``core.side.SideParams`` (``sim.model.side_params``); ``rkh`` : bool, RKH's PO/PC at the
+#: device port after (2) (``coupling.rkh``; ``side`` then plain, PSPM off)
 DeviceModel = namedtuple("DeviceModel", (
-    "model", "mp", "fric", "flim", "B", "enc", "side",
+    "model", "mp", "fric", "flim", "B", "enc", "side", "rkh",
     "valpha", "Kh", "Bh", "ph_t1", "ph_kind", "ph_target", "ph_amp", "ph_freq", "ph_force", "w_on", "w_axis",
     "w_side", "w_x", "w_K", "w_B", "nsub", "Ts", "period_ticks", "n_sent"))
 #: the device's state, its channel and its logs (mutated in place by ``device_ticks``); ``side``
-#: the controller's ``core.side.SideState``
+#: the controller's ``core.side.SideState``; with ``rkh`` the per-tick logs (N,) sEo RKH's
+#: E_obs(n) (the ticks done and this tick's f v T, f the force applied) [J], sEp the ticks done
+#: only (E_port) [J], sal the PC's damping alpha [N s/m]
 DeviceData = namedtuple("DeviceData", (
     "x", "v", "tau_app", "vec", "dsc", "si", "cnt", "side", "arr_tick", "arr_seq", "seen", "peer_x", "peer_dE",
     "sent_x", "sent_dE", "xh_sub", "vh_sub", "memo", "scratch_n", "Msc",
-    "sx", "sv", "sf", "stau", "sy", "syb", "sxr", "svr", "sE", "ske", "sW"))
+    "sx", "sv", "sf", "stau", "sy", "syb", "sxr", "svr", "sE", "ske", "sW", "sEo", "sEp", "sal"))
 
 
 @njit(cache=True)
@@ -108,14 +122,16 @@ def receive(limit, it, arr_tick, arr_seq, n_arr, seen, peer_dE, cnt, st):
 @njit(cache=True)
 def device_ticks(it0, it1, P, D, n_arr, log):
     """Run the device's servo ticks it0 .. it1 - 1 (each: sense, receive, event, send, control,
-    log, plant over the tick), updating the state ``D`` (``DeviceData``) in place.
+    with ``P.rkh`` RKH's PO/PC, log, plant over the tick), updating the state ``D``
+    (``DeviceData``) in place.
 
     Parameters
     ----------
     it0, it1 : int
         First tick and one past the last.
     P : DeviceModel
-        Device, controller and operator parameters (``Ts`` [s] the servo period).
+        Device, controller and operator parameters (``Ts`` [s] the servo period; ``rkh`` RKH's
+        PO/PC at the device port).
     D : DeviceData
         State: ``x, v, tau_app`` (1, n) [m, m/s, N]; ``vec`` (N_V, n) vectors, ``dsc`` (N_D,)
         and ``si`` (N_I,) scalars, ``cnt`` (N_C,) the receiver of the VE's packets, ``side`` the
@@ -146,6 +162,8 @@ def device_ticks(it0, it1, P, D, n_arr, log):
             side.begin(st, r, t)              # Algorithm 1, line 1: ybar(0) = x(0) as read
         else:
             side.book_tick(p, st, r_prev, r, tau_app[0], tau, Ts)
+            if P.rkh:                         # the PO: the force applied over the tick just ended
+                rkh_observe(dsc, D_EPORT, tau_app[0], r_prev, r)
         r_prev[:] = r
         # -- receive the VE's packets that arrived by this tick
         got = False
@@ -163,6 +181,15 @@ def device_ticks(it0, it1, P, D, n_arr, log):
                 D.sent_dE[q] = side.take_dEx(st)
         # -- control (2) from the readings, saturated by the actuator, held until the next tick
         side.control(p, st, r, vr, tau)
+        al = 0.0
+        if P.rkh:                             # the PC, in the same tick: E_obs(n) >= 0
+            al = rkh_force(dsc, D_EPORT, tau, vr, Ts)
+            if al > 0.0:
+                si[I_PC] += 1
+                v2 = 0.0
+                for i in range(n):
+                    v2 += vr[i] * vr[i]
+                dsc[D_TAKEN] += al * v2 * Ts
         clipped = False
         for i in range(n):
             ti = tau[i]
@@ -173,6 +200,11 @@ def device_ticks(it0, it1, P, D, n_arr, log):
             u[i] = ti
         if it > 0 and p.has_enc:
             side.book_budget(st, force_change_bound(u, tau_app[0], P.enc))
+        if P.rkh and log:                     # E_obs(n): the ticks done and this one's f v T, f applied
+            eo = dsc[D_EPORT]
+            for i in range(n):
+                eo -= u[i] * vr[i] * Ts
+            D.sEo[it] = eo; D.sEp[it] = dsc[D_EPORT]; D.sal[it] = al
         tau_app[0, :] = u
         if clipped:
             si[I_SAT] += 1
@@ -203,10 +235,11 @@ def device_ticks(it0, it1, P, D, n_arr, log):
         side.book_dissipation(st, diss)
 
 
-def new_data(p, n, n_ticks, n_sent, peer_n_sent, arr_tick, arr_seq, x0, nsub, log, max_ev):
-    """A fresh ``DeviceData`` for n axes, n_ticks servo ticks (logs sized by ``log``); ``p`` the
-    controller's ``SideParams``."""
+def new_data(p, n, n_ticks, n_sent, peer_n_sent, arr_tick, arr_seq, x0, nsub, log, max_ev, rkh=False):
+    """A fresh ``DeviceData`` for n axes, n_ticks servo ticks (logs sized by ``log``; RKH's by
+    ``log`` and ``rkh``); ``p`` the controller's ``SideParams``."""
     N = n_ticks if log else 1
+    Nr = N if rkh else 1
     E = max_ev if log else 1
     z = lambda *s: np.zeros(s)
     vec = np.zeros((N_V, n))
@@ -225,4 +258,4 @@ def new_data(p, n, n_ticks, n_sent, peer_n_sent, arr_tick, arr_seq, x0, nsub, lo
         peer_dE=z(peer_n_sent + 1), sent_x=z(n_sent + 1, n), sent_dE=z(n_sent + 1), xh_sub=z(nsub, n),
         vh_sub=z(nsub, n), memo=np.full(6, np.nan), scratch_n=z(5, n), Msc=z(n, n),
         sx=z(N, n), sv=z(N, n), sf=z(N, n), stau=z(N, n), sy=z(N, n), syb=z(N, n), sxr=z(N, n), svr=z(N, n),
-        sE=z(N), ske=z(N), sW=z(N))
+        sE=z(N), ske=z(N), sW=z(N), sEo=z(Nr), sEp=z(Nr), sal=z(Nr))

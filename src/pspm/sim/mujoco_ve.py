@@ -39,11 +39,19 @@ V2 = E_w + 1/2|x_p - ybar|^2_K2 + E2 satisfies, over any run, V2(t_N) - V2(t_0) 
 energy*.  It does not make the world physically exact: energy G_k hides when the same step also
 dissipates (G_k nets both), and soft-constraint energy is not seen at all.
 
+Methods.  ``pspm`` and ``pd`` (``pspm.enabled``) run the side controller on both sides;
+``tdpa`` (``tdpa.kind = "rkh"``) runs both plain, as pd, and the device's chunks add Ryu, Kwon &
+Hannaford's passivity observer and controller at the device port after (2) (``sim.device``,
+the one copy of the rule ``coupling.rkh``), with ``coupling.rkh_haptic``'s log and totals
+(``port_results``: ``tdpa.csv``); the VE is behind the port, its world's energy audit only
+reported (no charge: nothing pays it).  A named method (``pspm compare``) adds the servo
+columns S, Nin, Nout.
+
 Outputs: ``Result.ve`` as today's ``ve.csv`` (x, v of the proxy body at t_k and t_k + T_k, f the
 mean force of the rest of the world on the proxy's joints over the step, ybar, E) plus ``E_w``,
 ``E_w_next``, ``W`` (the coupling's work on the world), ``G``, ``Dh`` (held dissipation) and
-``audit_charge``.  May import: numpy, pspm.core, pspm.dynamics, pspm.network, pspm.scenarios,
-pspm.sim; ``mujoco`` lazily (the ``mujoco`` extra).
+``audit_charge``.  May import: numpy, pspm.core, pspm.coupling, pspm.dynamics, pspm.network,
+pspm.scenarios, pspm.sim; ``mujoco`` lazily (the ``mujoco`` extra).
 """
 import math
 from dataclasses import dataclass
@@ -52,6 +60,7 @@ import numpy as np
 
 from pspm.core import side
 from pspm.core.sampled import held_dissipation
+from pspm.coupling.rkh_haptic import port_results
 from pspm.dynamics.sensor import velocity_alpha
 from pspm.extras import MissingExtra
 from pspm.scenarios.config import ConfigError
@@ -260,8 +269,18 @@ def world_step(mujoco, scene, ybar, K2, B2, T, x, v):
     return W, Dh, D, (scene.inertia * (v - v0) - np.array(imp)) / T
 
 
-def simulate(cfg):
-    """Simulate a haptic config with a MuJoCo VE; returns a ``pspm.sim.run.Result``."""
+def simulate(cfg, method=None):
+    """Simulate a haptic config with a MuJoCo VE; returns a ``pspm.sim.run.Result``.
+
+    Parameters
+    ----------
+    cfg : dict
+        A resolved haptic-mode config with ``ve.engine = "mujoco"``.
+    method : str, optional
+        ``pspm``, ``pd`` or ``tdpa`` (``tdpa.kind = "rkh"``: RKH's PO/PC at the device port,
+        both sides plain); None: a plain run (PSPM, or pd by ``pspm.enabled``), its ``Result``
+        without a method.
+    """
     from pspm.sim.model import axes, model_params, phase_arrays, schedules, ve_intervals
     from pspm.sim.result import Result, packet_table
 
@@ -284,10 +303,12 @@ def simulate(cfg):
     model, mp = model_params(dv, n)
     w = dv["wall"]
     nsub = cfg["physics_substeps"]
-    p1, p2 = side_params(cfg, 0), side_params(cfg, 1)
+    rkh = method == "tdpa"            # both sides plain (PSPM off), RKH's PO/PC at the device port
+    plain = False if rkh else None
+    p1, p2 = side_params(cfg, 0, enabled=plain), side_params(cfg, 1, enabled=plain)
     P = dev.DeviceModel(
         model=model, mp=mp[None, :], fric=axes(dv["friction"], n)[None, :], flim=float(dv["force_limit"]),
-        B=p1.B[None, :], enc=p1.enc, side=p1,
+        B=p1.B[None, :], enc=p1.enc, side=p1, rkh=rkh,
         valpha=float(velocity_alpha(dv["velocity_cutoff"], Ts)), Kh=axes(cfg["operator"]["K"], n),
         Bh=axes(cfg["operator"]["B"], n), **dict(zip(("ph_t1", "ph_kind", "ph_target", "ph_amp", "ph_freq",
                                                       "ph_force"), phase_arrays(cfg["operator"], n), strict=True)),
@@ -296,7 +317,7 @@ def simulate(cfg):
         period_ticks=int(round(cfg["network"]["period"] / Ts)), n_sent=int(sch[0].n_sent))
     x0d = axes(dv["x0"], n)
     D = dev.new_data(p1, n, n_ticks, sch[0].n_sent, sch[1].n_sent, sch[1].tick, sch[1].seq, x0d, nsub, True,
-                     n_ticks)
+                     n_ticks, rkh)
     # the VE side: its controller (an event at every update, its dissipation exact), its receiver
     K2, B2 = p2.K, p2.B
     x, v = np.zeros(n), np.zeros(n)
@@ -346,10 +367,29 @@ def simulate(cfg):
         logs["E_w"][k] = Ew0; logs["E_w_next"][k] = Ew1; logs["W"][k] = Wk; logs["G"][k] = G; logs["Dh"][k] = Dhk
     if done < n_ticks:
         dev.device_ticks(done, n_ticks, P, D, len(sch[1].tick), True)
-    return _result(cfg, scene, Ts, n_ticks, ve_t, ve_T, sch, D, log, logs, st2, vcnt, Result, packet_table)
+    return _result(cfg, scene, Ts, n_ticks, ve_t, ve_T, sch, D, log, logs, st2, vcnt, Result, packet_table, method,
+                   P, p2)
 
 
-def _result(cfg, scene, Ts, n_ticks, ve_t, ve_T, sch, D, log, logs, st2, vcnt, Result, packet_table):
+def _cumulative(ev_t, e, t):
+    """Sum of the event energies ``e`` (m,) [J] at times ``ev_t`` (m,) [s] up to each servo time
+    ``t`` (N,) [s], an event at a row's own time included (a row logs its tick after the event)."""
+    c = np.concatenate([[0.0], np.cumsum(e)])
+    return c[np.searchsorted(ev_t, t + 1e-12, side="right")]
+
+
+def _method_servo(servo, events, K, t):
+    """A named method's servo columns (``sim.output.METHOD_SERVO``): per side the controller's
+    storage S = E + 1/2 |x^ - ybar|_K^2 [J] (the VE: the proxy at its latest update) and the
+    energy credited from, handed to the network Nin, Nout [J], cumulative, from the event rows."""
+    S = [servo["E"][s] + 0.5 * (K[s] * (servo["xr"][s] - servo["ybar"][s]) ** 2).sum(axis=1) for s in range(2)]
+    Nin = [_cumulative(events[s]["t"], events[s]["dEy"], t) for s in range(2)]
+    Nout = [_cumulative(events[s]["t"], events[s]["dEx"], t) for s in range(2)]
+    return dict(S=np.stack(S), Nin=np.stack(Nin), Nout=np.stack(Nout))
+
+
+def _result(cfg, scene, Ts, n_ticks, ve_t, ve_T, sch, D, log, logs, st2, vcnt, Result, packet_table, method, P,
+            p2):
     t = np.arange(n_ticks) * Ts
     # side 2 on the servo ticks: the latest VE update at or before each tick (as the engine logs it)
     kr = np.maximum(np.searchsorted(ve_t, t + 1e-12, side="right") - 1, 0)
@@ -377,6 +417,13 @@ def _result(cfg, scene, Ts, n_ticks, ve_t, ve_T, sch, D, log, logs, st2, vcnt, R
     acct = scs[:, [side.S_HELD_SUM, side.S_PAID_SUM, side.S_DEBT_MAX, side.S_DEBT]]
     ve = dict(k=np.arange(len(ve_t)), t=ve_t, T=ve_T, **{c: log[c] for c in ("x", "v", "x_next", "v_next", "f",
                                                                              "ybar")}, **logs)
+    if method is not None:
+        servo.update(_method_servo(servo, events, (P.side.K, p2.K), t))
+    mlog = None
+    if P.rkh:                  # RKH's log and totals, as the point proxy's loop gives them (``rkh_haptic``)
+        mr = port_results(t, D.sEo, D.sEp, D.sal, float(D.dsc[dev.D_TAKEN]), int(D.si[dev.I_PC]), cfg["dof"],
+                          m + 1)
+        events, sent_dE, evsum, acct, mlog = mr
     return Result(config=cfg, t=t, servo=servo, events=events, network=network,
                   saturated_ticks=[int(D.si[dev.I_SAT]), 0], sent_dE=sent_dE, dissipation_sums=evsum, ve=ve,
-                  packets=packet_table(cfg, sch, sent_dE, ve_t), accounting=acct)
+                  packets=packet_table(cfg, sch, sent_dE, ve_t), accounting=acct, method=method, method_log=mlog)

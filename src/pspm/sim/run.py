@@ -61,13 +61,16 @@ def simulate(cfg, method=None):
     if cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco":   # a MuJoCo scene as the VE: its own driver
         from pspm.sim.mujoco_ve import simulate as simulate_mujoco
 
-        if METHODS[method_of(cfg, method)].module != "pspm":     # its driver runs PSPM's core (on or off)
+        name = method_of(cfg, method)
+        if name not in HAPTIC_METHODS:        # its driver runs PSPM's side controller (on or off), or RKH's PO/PC
             from pspm.scenarios import ConfigError
 
-            ok = [m for m in HAPTIC_METHODS if METHODS[m].module == "pspm"]
-            raise ConfigError(f"ve.engine: 'mujoco' runs with the methods {', '.join(ok)} only "
-                              f"(pspm.sim.mujoco_ve), got method {method_of(cfg, method)!r}")
-        return simulate_mujoco(cfg)
+            raise ConfigError(f"ve.engine: 'mujoco' runs with the methods {', '.join(HAPTIC_METHODS)} (tdpa.kind = "
+                              f"'rkh') only (pspm.sim.mujoco_ve), got method {name!r}")
+        table = METHODS[name].table
+        if table is not None and table not in cfg:
+            raise ValueError(f"method {name!r} needs a config resolved for it (resolve(..., method={name!r}))")
+        return simulate_mujoco(cfg, method)
     if cfg["mode"] == "wall":                  # the device against its servo loop's wall: its own driver
         from pspm.sim.wall import simulate as simulate_wall
 
