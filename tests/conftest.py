@@ -7,6 +7,12 @@
 - ``run_cli``: ``pspm.cli.main`` in-process (the CLI's own code path, no subprocess start-up).
 - ``simulate_scenario``: resolve a shipped scenario with overrides and simulate it.
 - ``read_csv``: a run-directory CSV as (header, float array).
+- Before the first test of a run of the whole suite (``PRECOMPILE_AT`` tests or more collected)
+  the compiled drivers' specialisations the suite takes (every coupling method on teleoperation,
+  haptic, the servo-rate wall and a MuJoCo VE: ``sim.precompile``) that numba's cache lacks are
+  compiled in two processes at once: on a cold cache (a fresh clone) that halves the wall time
+  of their compiles, and no test runs meanwhile (timing tests see an idle machine).
+  ``PSPM_COMPILE_PROCESSES=1`` leaves each to the first test that needs it.
 """
 import importlib.util
 import os
@@ -27,6 +33,34 @@ VERIFY_RUN = Path(os.environ.get("PSPM_VERIFY_RUN", "") or
 #: every scenario shipped with PSPM enabled (stabilize-off is the PSPM-off contrast)
 PSPM_SCENARIOS = ("contact", "contact-iir", "takeoff", "stabilize", "stabilize-echo", "contact-3dof",
                   "arm-2link")
+
+
+#: collected tests from which the session compiles the drivers first (``pytest_collection_finish``)
+PRECOMPILE_AT = 200
+#: the scenarios whose methods stand for the suite's specialisations (one per method and mode)
+PRECOMPILE_SCENARIOS = ("contact", "haptic-push", "haptic-wall", "mj-wall")
+
+
+def pytest_collection_finish(session):
+    if len(session.items) < PRECOMPILE_AT:
+        return
+    import time
+
+    from pspm.comparison import default_methods, resolve_methods, scenario_mode
+    from pspm.sim.precompile import compile_due
+
+    items = []
+    for name in PRECOMPILE_SCENARIOS:
+        ms = default_methods(scenario_mode(name, {}, None))
+        items += [(c, m) for m, c in resolve_methods(name, ms, {}, None).items()]
+    items.append((resolve("haptic-push"), "pspm", True))      # a haptic sweep's folded rows (AccH)
+    t0 = time.perf_counter()
+    n = compile_due(items, announce=False)
+    if n:
+        tr = session.config.pluginmanager.get_plugin("terminalreporter")
+        if tr is not None:
+            tr.write_line(f"compiled {n} specialisations of the simulation core in "
+                          f"{time.perf_counter() - t0:.0f} s before the tests (sim.precompile)")
 
 
 def run_cli(*argv):

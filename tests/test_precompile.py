@@ -54,6 +54,21 @@ def test_due_reads_the_cache_and_keeps_one_run_per_specialisation(tmp_path):
     assert p.stdout.split() == ["pspm", "tdpa", "0"]        # pd is pspm's specialisation; none compiled
 
 
+def test_a_haptic_run_s_folded_rows_are_a_specialisation_of_their_own(tmp_path):
+    """A haptic run folding its rows (``run_metrics``, a sweep's) takes accumulators of their own
+    type (``AccH``), a teleoperation run's folded rows the logged run's specialisation."""
+    code = textwrap.dedent("""
+        from pspm.scenarios import resolve
+        from pspm.sim import engine, precompile
+        h, c = resolve("haptic-push", [("duration", 0.2)]), resolve("contact", [("duration", 0.2)])
+        todo = precompile.due([(h, "pspm"), (h, "pspm", True), (c, "pspm"), (c, "pspm", True)])
+        print(" ".join(f"{cfg['mode']}:{len(item)}" for cfg, *item in todo), engine.cache_misses())
+    """)
+    p = _python(code, tmp_path / "empty")
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.split() == ["haptic:1", "haptic:2", "teleop:1", "0"]
+
+
 def test_nothing_is_due_once_cached():
     from pspm.sim import simulate
 

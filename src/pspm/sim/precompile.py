@@ -25,9 +25,11 @@ import sys
 ENV = "PSPM_COMPILE_PROCESSES"
 
 
-def _driver(cfg, method):
+def _driver(cfg, method, folded=False):
     """(kind, dispatcher, args) of the compiled driver a run of ``cfg`` with ``method`` calls; args
-    None for a MuJoCo VE (its device chunks need the scene: told from the cache's index alone)."""
+    None for a MuJoCo VE (its device chunks need the scene: told from the cache's index alone).
+    ``folded``: the run folds its rows (``engine.run_metrics``, a sweep's; a haptic run's
+    accumulators are a type of their own)."""
     if cfg["mode"] == "haptic" and cfg["ve"]["engine"] == "mujoco":
         from pspm.sim import device
 
@@ -42,7 +44,14 @@ def _driver(cfg, method):
     from pspm.sim.run import prepare
 
     (md, ch, P), _ = prepare(cfg, method)
-    return "loop", engine._ticks, engine.loop_args(md, ch, P)
+    A = None
+    if folded:
+        import numpy as np
+
+        from pspm.sim.online import accumulators
+
+        A = accumulators(md, np.zeros((2, 1), np.bool_), False, 0.25 * float(md.Ts))
+    return "loop", engine._ticks, engine.loop_args(md, ch, P, A)
 
 
 def _empty_index(dispatcher):
@@ -59,13 +68,13 @@ def _empty_index(dispatcher):
 
 
 def due(items):
-    """The runs of ``items`` ((cfg, method) pairs) whose specialisation must compile, one per
-    specialisation: a list of (cfg, method)."""
+    """The runs of ``items`` ((cfg, method) pairs, or (cfg, method, folded): ``_driver``) whose
+    specialisation must compile, one per specialisation: a list of the same items."""
     from pspm.sim import jitcache
 
     seen, out = set(), []
-    for cfg, method in items:
-        kind, disp, args = _driver(cfg, method)
+    for item in items:
+        kind, disp, args = _driver(*item)
         if args is None:
             key, need = (kind,), _empty_index(disp)
         else:
@@ -74,7 +83,7 @@ def due(items):
         if key not in seen:
             seen.add(key)
             if need:
-                out.append((cfg, method))
+                out.append(item)
     return out
 
 
@@ -91,9 +100,9 @@ def workers_for(n):
     return w if cap is None else min(w, cap)
 
 
-def _compile_one(cfg, method):
+def _compile_one(cfg, method, folded=False):
     """In a worker: compile (or load) the specialisation the run needs."""
-    kind, disp, args = _driver(cfg, method)
+    kind, disp, args = _driver(cfg, method, folded)
     if args is None:                       # the MuJoCo VE's device chunks: a short run of the scene
         from pspm.sim.mujoco_ve import simulate
 
@@ -106,8 +115,8 @@ def _compile_one(cfg, method):
 
 def _worker():
     """A worker process's main: compile each pickled (cfg, method) of stdin in turn."""
-    for cfg, method in pickle.load(sys.stdin.buffer):
-        _compile_one(cfg, method)
+    for item in pickle.load(sys.stdin.buffer):
+        _compile_one(*item)
 
 
 #: a worker's command: a fresh interpreter that imports pspm alone (never the caller's ``__main__``,
@@ -148,8 +157,8 @@ def compile_due(items, announce=True, least=2, progress=None, here=True):
             pass
     try:
         with jitcache.showing(lambda line: None):     # announced above: the drivers' notices unsaid
-            for cfg, method in (todo[0::w] if here else ()):   # ... and this one todo[0], todo[w], ...
-                _compile_one(cfg, method)
+            for item in (todo[0::w] if here else ()):   # ... and this one todo[0], todo[w], ...
+                _compile_one(*item)
         for p in procs:
             p.wait()
     finally:
