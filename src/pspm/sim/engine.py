@@ -397,7 +397,7 @@ def _ve_updates(md, ch, P, S, D, lg, log, A, it, t, kv, n_ve):
         tk = md.ve_t[kv]
         copy(x[1], xn); copy(v[1], vn)
         lim = np.int64(np.floor(tk / Ts + 1e-9))
-        got = _receive(md, ch, P, S, 1, lim, it, ptr, newest, seen, stats)
+        got = _receive(md, ch, P, S, np.int64(1), lim, it, ptr, newest, seen, stats)   # (int64: the side's own specialisation)
         method.ve_event(md, P, S, tk, got, newest[1], x[1], log)
         if ve_tracked(A) and track:   # the steps done since the proxy's last event, not harvested
             A.h[H_C1] = method.pending(md, P, S, 1)
@@ -551,7 +551,9 @@ def _ticks(md, ch, P, S, D, lg, log, A):
     xh_sub, vh_sub, start, fcb, memo = D.xh_sub, D.vh_sub, D.start, D.fcb, D.memo   # the hand through the tick
     # the virtual proxy: state at its latest update t_k (shown until t_{k+1}), and the next one
     M2, xn, vn, fk, zero = D.M2, D.xn, D.vn, D.fk, D.zero
-    ph = 0; t0 = 0.0; grasp = False
+    # (typed int64 and bool, not literals: numba would compile the hand and the plant once more
+    # for Literal[int](0) and Literal[bool](False) before unifying them)
+    ph = np.int64(0); t0 = 0.0; grasp = n < 0
     dt = Ts / md.nsub
     kv = 0
     vw = md.w_on[1]
