@@ -9,7 +9,8 @@
 - ``read_csv``: a run-directory CSV as (header, float array).
 - Before the first test of a run of the whole suite (``PRECOMPILE_AT`` tests or more collected)
   the compiled drivers' specialisations the suite takes (every coupling method on teleoperation,
-  haptic, the servo-rate wall and a MuJoCo VE: ``sim.precompile``) that numba's cache lacks are
+  haptic, the servo-rate wall and a MuJoCo VE, logged and folded: ``sim.precompile``) that
+  numba's cache lacks are
   compiled in two processes at once: on a cold cache (a fresh clone) that halves the wall time
   of their compiles, and no test runs meanwhile (timing tests see an idle machine).
   ``PSPM_COMPILE_PROCESSES=1`` leaves each to the first test that needs it.
@@ -53,6 +54,8 @@ def pytest_collection_finish(session):
     for name in PRECOMPILE_SCENARIOS:
         ms = default_methods(scenario_mode(name, {}, None))
         items += [(c, m) for m, c in resolve_methods(name, ms, {}, None).items()]
+        if name == "contact":              # a sweep's folded rows (sim.online.Acc), every method
+            items += [(c, m, True) for m, c in resolve_methods(name, ms, {}, None).items()]
     items.append((resolve("haptic-push"), "pspm", True))      # a haptic sweep's folded rows (AccH)
     t0 = time.perf_counter()
     n = compile_due(items, announce=False)

@@ -54,9 +54,10 @@ def test_due_reads_the_cache_and_keeps_one_run_per_specialisation(tmp_path):
     assert p.stdout.split() == ["pspm", "tdpa", "0"]        # pd is pspm's specialisation; none compiled
 
 
-def test_a_haptic_run_s_folded_rows_are_a_specialisation_of_their_own(tmp_path):
-    """A haptic run folding its rows (``run_metrics``, a sweep's) takes accumulators of their own
-    type (``AccH``), a teleoperation run's folded rows the logged run's specialisation."""
+def test_a_run_s_folded_rows_are_a_specialisation_of_their_own(tmp_path):
+    """A run folding its rows (``run_metrics``, a sweep's) takes accumulators of another type
+    (``Acc``, ``AccH`` in haptic mode) than a logged run's (``AccOff``, whose loop compiles no
+    folding): two specialisations per mode."""
     code = textwrap.dedent("""
         from pspm.scenarios import resolve
         from pspm.sim import engine, precompile
@@ -66,7 +67,7 @@ def test_a_haptic_run_s_folded_rows_are_a_specialisation_of_their_own(tmp_path):
     """)
     p = _python(code, tmp_path / "empty")
     assert p.returncode == 0, p.stderr
-    assert p.stdout.split() == ["haptic:1", "haptic:2", "teleop:1", "0"]
+    assert p.stdout.split() == ["haptic:1", "haptic:2", "teleop:1", "teleop:2", "0"]
 
 
 def test_nothing_is_due_once_cached():

@@ -81,6 +81,7 @@ from pspm.sim.online import (
     H_W2ACC,
     H_WMIN,
     AccH,
+    AccOff,
     make_acc,
     push_row,
 )
@@ -451,14 +452,21 @@ def _ve_updates_of(md, ch, P, S, D, lg, log, A, it, t, kv, n_ve):
 
 
 def track_row(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
-    """Fold servo row ``it``: ``_track_haptic`` for a haptic run's accumulators (``AccH``), else
-    ``_track`` (only the one the run uses compiles)."""
+    """Fold servo row ``it``: ``_track_haptic`` for a haptic run's accumulators (``AccH``),
+    nothing for a run that folds nothing (``AccOff``), else ``_track`` (only the one the run uses
+    compiles)."""
     raise NotImplementedError("compiled code only")
 
 
 @overload(track_row, inline="always", jit_options=INTERNAL)
 def _track_row(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
-    f = _track_haptic if (isinstance(A, types.NamedTuple) and A.instance_class is AccH) else _track
+    cls = A.instance_class if isinstance(A, types.NamedTuple) else None
+    if cls is AccOff:                  # a run that folds nothing: no folding compiled
+
+        def impl(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
+            return None
+        return impl
+    f = _track_haptic if cls is AccH else _track
 
     def impl(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc):
         f(md, P, S, A, it, t, x, v, r, y, ybar, M, Wc)

@@ -58,7 +58,8 @@ Acc = namedtuple("Acc", ["f", "lost", "hi_t", "hi_v", "lo_t", "lo_v", "top", "tm
 
 
 def make_acc(md, lost, spring, track, eps):
-    """Accumulators for a run of ``md.n_ticks`` rows (``track`` False: a 1-row dummy, unused).
+    """Accumulators for a run of ``md.n_ticks`` rows (``track`` False: a 1-row dummy, unused, of
+    type ``AccOff``).
 
     Parameters
     ----------
@@ -89,7 +90,7 @@ def make_acc(md, lost, spring, track, eps):
     h = np.zeros(N_H)
     h[H_WMIN] = np.inf
     h[H_EPS] = eps
-    return Acc(h=h, f=f, lost=lost, hi_t=np.zeros((2, n, N), np.int64), hi_v=np.zeros((2, n, N)),
+    return (Acc if track else AccOff)(h=h, f=f, lost=lost, hi_t=np.zeros((2, n, N), np.int64), hi_v=np.zeros((2, n, N)),
                lo_t=np.zeros((2, n, N), np.int64), lo_v=np.zeros((2, n, N)), top=np.zeros((2, 2, n), np.int64),
                tmin=np.full((2, n), np.inf), tmax=np.full((2, n), -np.inf), xf=np.zeros((2, n)),
                t_tail=float((md.n_ticks - 1) * md.Ts - 2.0), flags=flags)
@@ -98,6 +99,9 @@ def make_acc(md, lost, spring, track, eps):
 #: ``Acc`` of a haptic run: the same fields; its own type compiles the loop with the VE updates'
 #: bookkeeping, which the teleoperation loop (``Acc``) leaves out entirely (``engine.ve_tracked``)
 AccH = namedtuple("AccH", Acc._fields)
+#: ``Acc`` of a run that folds nothing (``engine.run_loop``: the 1-row dummy of ``make_acc(...,
+#: track=False)``): its own type compiles the loop without the rows' folding (``engine.track_row``)
+AccOff = namedtuple("AccOff", Acc._fields)
 
 
 def accumulators(md, lost, spring, eps):
