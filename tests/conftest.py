@@ -9,9 +9,9 @@
 - ``read_csv``: a run-directory CSV as (header, float array).
 - Before the first test of a run of the whole suite (``PRECOMPILE_AT`` tests or more collected)
   the compiled drivers' specialisations the suite takes (every coupling method on teleoperation,
-  haptic, the servo-rate wall and a MuJoCo VE, logged and folded: ``sim.precompile``) that
-  numba's cache lacks are
-  compiled in two processes at once: on a cold cache (a fresh clone) that halves the wall time
+  two 1-DOF masses and the general plant path, haptic, the servo-rate wall and a MuJoCo VE,
+  logged and folded: ``sim.precompile``) that numba's cache lacks are compiled in two processes
+  at once: on a cold cache (a fresh clone) that halves the wall time
   of their compiles, and no test runs meanwhile (timing tests see an idle machine).
   ``PSPM_COMPILE_PROCESSES=1`` leaves each to the first test that needs it.
 """
@@ -39,7 +39,7 @@ PSPM_SCENARIOS = ("contact", "contact-iir", "takeoff", "stabilize", "stabilize-e
 #: collected tests from which the session compiles the drivers first (``pytest_collection_finish``)
 PRECOMPILE_AT = 200
 #: the scenarios whose methods stand for the suite's specialisations (one per method and mode)
-PRECOMPILE_SCENARIOS = ("contact", "haptic-push", "haptic-wall", "mj-wall")
+PRECOMPILE_SCENARIOS = ("contact", "arm-2link", "haptic-push", "haptic-wall", "mj-wall")
 
 
 def pytest_collection_finish(session):
@@ -57,6 +57,7 @@ def pytest_collection_finish(session):
         if name == "contact":              # a sweep's folded rows (sim.online.Acc), every method
             items += [(c, m, True) for m, c in resolve_methods(name, ms, {}, None).items()]
     items.append((resolve("haptic-push"), "pspm", True))      # a haptic sweep's folded rows (AccH)
+    items.append((resolve("arm-2link"), "pspm", True))        # ... and the general plant path's
     t0 = time.perf_counter()
     n = compile_due(items, announce=False)
     if n:

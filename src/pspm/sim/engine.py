@@ -47,7 +47,7 @@ from pspm.dynamics.sensor import read_encoder
 from pspm.haptics.integrator import step_dissipation, ve_step
 from pspm.network.channel import ACCEPT, DUPLICATE, classify
 from pspm.sim import jitcache
-from pspm.sim.model import ModelH
+from pspm.sim.model import ModelH, ModelP
 from pspm.sim.online import (
     F_EMIN,
     F_EXCESS,
@@ -572,8 +572,6 @@ def _ticks(md, ch, P, S, D, lg, log, A):
     w_on, w_axis, w_side, w_x, w_K, w_B = md.w_on, md.w_axis, md.w_side, md.w_x, md.w_K, md.w_B
     n_arr, arr_tick, n_sent = ch.n_arr, ch.arr_tick, ch.n_sent
     track = A.flags[G_ON]
-    pair = n == 1 and not haptic and model[0] == 0 and model[1] == 0
-    xs2 = D.xs2
 
     for it in range(n_ticks):
         t = it * Ts
@@ -644,28 +642,60 @@ def _ticks(md, ch, P, S, D, lg, log, A):
         if track:
             track_row(md, P, S, A, it, t, x, v, r, yl, ybl, Msc, Wc)
         # -- plants over the tick, the applied control held (zero-order hold)
-        if pair:                  # two 1-DOF point masses: their substeps interleaved, the same arithmetic
-            xs2[0, 0] = x[0, 0]
-            xs2[1, 0] = x[1, 0]
-            w0, d0, w1, d1 = plant_pair_tick(mpar, fric, B, x, v, tau_app, grasp, Kh, Bh, xh_sub, vh_sub, push,
-                                             nopush, op_side, w_on, w_axis, w_side, w_x, w_K, w_B, nsub, dt)
-            Wc[0] += w0
-            method.after_tick(md, P, S, 0, d0, xs2[0], x[0], tau[0], tau_app[0], fcb[0])
-            Wc[1] += w1
-            method.after_tick(md, P, S, 1, d1, xs2[1], x[1], tau[1], tau_app[1], fcb[1])
-            continue
-        for s in range(2):
-            if haptic and s == 1:
-                continue
-            for i in range(n):
-                xs0[i] = x[s, i]
-            w, diss = plant_tick(s, model[s], mpar, fric, B, x, v, tau_app,
-                                 s == op_side and grasp, Kh, Bh, xh_sub, vh_sub,
-                                 push if s == op_side else nopush, w_on[s], w_axis[s], w_side[s],
-                                 w_x[s], w_K[s], w_B[s], nsub, dt, F0, Cd, vm, xb, vb, Msc)
-            Wc[s] += w
-            method.after_tick(md, P, S, s, diss, xs0, x[s], tau[s], tau_app[s], fcb[s])
+        plants_over_tick(md, P, S, D, grasp, dt)
     return n_ve
+
+
+@njit(cache=True, error_model="numpy", _nrt=False, **INTERNAL)
+def _plants_pair(md, P, S, D, grasp, dt):
+    """The plants over one tick (``_ticks``), two 1-DOF point masses (``ModelP``): their substeps
+    interleaved, the same arithmetic as ``plant_tick``'s; then each side's ``after_tick``."""
+    x, v, tau, tau_app, fcb, Wc, xs2 = D.x, D.v, D.tau, D.tau_app, D.fcb, D.Wc, D.xs2
+    xs2[0, 0] = x[0, 0]
+    xs2[1, 0] = x[1, 0]
+    w0, d0, w1, d1 = plant_pair_tick(md.mp, md.fric, md.B, x, v, tau_app, grasp, md.Kh, md.Bh, D.xh_sub, D.vh_sub,
+                                     D.push, D.nopush, md.op_side, md.w_on, md.w_axis, md.w_side, md.w_x, md.w_K,
+                                     md.w_B, md.nsub, dt)
+    Wc[0] += w0
+    method.after_tick(md, P, S, 0, d0, xs2[0], x[0], tau[0], tau_app[0], fcb[0])
+    Wc[1] += w1
+    method.after_tick(md, P, S, 1, d1, xs2[1], x[1], tau[1], tau_app[1], fcb[1])
+
+
+@njit(cache=True, error_model="numpy", _nrt=False, **INTERNAL)
+def _plants_general(md, P, S, D, grasp, dt):
+    """The plants over one tick (``_ticks``), any robot models and axes (``plant_tick``; haptic
+    mode: the device only, the proxy is the VE's); then each side's ``after_tick``."""
+    x, v, tau, tau_app, fcb, Wc, xs0 = D.x, D.v, D.tau, D.tau_app, D.fcb, D.Wc, D.xs0
+    n = md.x0.shape[1]
+    op_side = md.op_side
+    for s in range(2):
+        if md.haptic and s == 1:
+            continue
+        for i in range(n):
+            xs0[i] = x[s, i]
+        w, diss = plant_tick(s, md.model[s], md.mp, md.fric, md.B, x, v, tau_app,
+                             s == op_side and grasp, md.Kh, md.Bh, D.xh_sub, D.vh_sub,
+                             D.push if s == op_side else D.nopush, md.w_on[s], md.w_axis[s], md.w_side[s],
+                             md.w_x[s], md.w_K[s], md.w_B[s], md.nsub, dt, D.F0, D.Cd, D.vm, D.xb, D.vb, D.Msc)
+        Wc[s] += w
+        method.after_tick(md, P, S, s, diss, xs0, x[s], tau[s], tau_app[s], fcb[s])
+
+
+def plants_over_tick(md, P, S, D, grasp, dt):
+    """The plants over one servo tick of ``dt`` [s] substeps: ``_plants_pair`` for two 1-DOF
+    point masses (``sim.model.ModelP``), else ``_plants_general`` (only the one the run's model
+    type takes compiles)."""
+    raise NotImplementedError("compiled code only")
+
+
+@overload(plants_over_tick, inline="always", jit_options=INTERNAL)
+def _plants_over_tick(md, P, S, D, grasp, dt):
+    f = _plants_pair if (isinstance(md, types.NamedTuple) and md.instance_class is ModelP) else _plants_general
+
+    def impl(md, P, S, D, grasp, dt):
+        f(md, P, S, D, grasp, dt)
+    return impl
 
 
 def cache_misses():

@@ -34,6 +34,10 @@ Model = namedtuple("Model", [
 #: ``Model`` of a haptic run: the same fields; its own type compiles the loop with the VE's updates
 #: (``engine.ve_updates``), which the teleoperation loop (``Model``) leaves out entirely
 ModelH = namedtuple("ModelH", Model._fields)
+#: ``Model`` of a teleoperation run of two 1-DOF point masses: the same fields; its own type
+#: compiles the loop with the pair's interleaved substeps only (``engine.plants_over_tick``), the
+#: general plant path (arms, several axes) left out
+ModelP = namedtuple("ModelP", Model._fields)
 
 #: The channel's realisation: packets sent per side ``n_sent`` (2,), and the copies that arrive
 #: during the run, per sending side in arrival order: receiver tick ``arr_tick`` (2, m) and
@@ -122,7 +126,8 @@ def build(cfg):
     op = cfg["operator"]
     haptic = cfg["mode"] == "haptic"
     ve_t, ve_T = ve_intervals(cfg) if haptic else (np.zeros(0), np.zeros(0))
-    md = (ModelH if haptic else Model)(
+    pair = n == 1 and not haptic and all(m == 0 for m, _ in models)
+    md = (ModelH if haptic else ModelP if pair else Model)(
         n_ticks=n_ticks, nsub=cfg["physics_substeps"], Ts=Ts, period_ticks=period_ticks,
         model=np.array([m for m, _ in models], np.int64), mp=np.stack([p for _, p in models]),
         fric=np.stack([axes(s["friction"], n) for s in sides]),
