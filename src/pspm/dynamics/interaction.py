@@ -19,6 +19,8 @@ p > 0, never pulling.
 import numpy as np
 from numba import njit
 
+from pspm.core.inlining import INTERNAL
+
 #: hold: stay at the phase's start point; move: smooth (cosine) transfer from the start point to
 #: ``target`` over the phase; release: f = 0; shake: start point + amp sin(2 pi freq (t - t0));
 #: push: an open-loop force ``force`` [N] (an impulsive push when the phase is short); minjerk:
@@ -55,7 +57,7 @@ def tremor_frequencies(rng, count, band):
     return rng.uniform(lo, hi, count)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False, **INTERNAL)
 def _region(tau, T):
     """Where tau [s] lies in a phase of length T [s] for the tremor's envelope: 0 outside (e = 0),
     1 rising, 2 steady (e = 1), 3 falling; and the ramps' length r [s]."""
@@ -69,7 +71,7 @@ def _region(tau, T):
     return 2, r
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False, **INTERNAL)
 def _envelope(tau, T):
     """The tremor's envelope e and de/dtau [1/s] at tau [s] into a phase of length T [s]:
     e = sin^2(pi tau / (2 r)) = 1/2 - 1/2 cos(pi tau / r) rises over r = min(TREMOR_RAMP, T / 2),
@@ -85,7 +87,7 @@ def _envelope(tau, T):
     return 1.0, 0.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False, **INTERNAL)
 def _minjerk(t0, t1, t):
     """Minimum-jerk fraction w = s^3 (10 - 15 s + 6 s^2) of the way at t [s] through [t0, t1] and
     dw/dt [1/s] (s clamped to [0, 1])."""
@@ -147,7 +149,7 @@ def hand_memo():
     return np.full(6, np.nan)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", _nrt=False, **INTERNAL)
 def _cos_sin(a, memo, j):
     """(cos a, sin a), remembered in memo[j:j + 3] under the key a: the per-substep rotation of a
     phase is the same at every tick of it, so it is computed once (the same values)."""
