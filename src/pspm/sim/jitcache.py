@@ -17,11 +17,12 @@ library only.
 """
 import sys
 
-#: CPU seconds of a first compile (``pspm bench --cold``, 2026-12-20, this project's 2-core build
-#: machine, load 3-4.6): a process's first loop specialisation (``contact`` with pspm: 56 s;
-#: ``haptic-push`` 64 s; tdpa alone 34 s), each further method's (``compare-after``: 63 s for
-#: three), the haptic device's chunks of a MuJoCo scene (``mj-wall``: 32 s)
-SECONDS = {"loop": 40, "method": 15, "device": 35}
+#: CPU seconds of a first compile (``pspm bench --cold``, 2026-12-20 08:59 UTC, this project's
+#: 2-core machine, load 0.8-1.0): a process's first loop specialisation (``contact`` with pspm:
+#: 20.8 s; ``haptic-push`` 28.5 s; tdpa alone 16.4 s), each further method's (``compare-after``:
+#: 33.6 s for three, one after the other), the haptic device's chunks of a MuJoCo scene
+#: (``mj-wall``: 25.0 s); rounded up, as this machine's speed moves by up to a half
+SECONDS = {"loop": 25, "method": 12, "device": 25}
 
 #: the words of the notice (``announce``), without the estimate
 WORDS = "compiling the simulation core for this machine, once"
