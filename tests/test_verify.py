@@ -39,14 +39,17 @@ def test_every_pspm_scenario_is_covered():
 @pytest.mark.parametrize("net", list(NETWORKS))
 @pytest.mark.parametrize("seed", [None, 2, 3], ids=["seed-default", "seed-2", "seed-3"])
 @pytest.mark.parametrize("name", list(MATRIX))
-def test_verify_run_passes(name, seed, net, tmp_path, verify_run, capsys):
+def test_verify_run_passes(name, seed, net, tmp_path, checker, capsys):
+    """The checker in-process (its command line, exit code and all, in the full-duration test
+    below): no check fails, and some pass."""
     out = tmp_path / "run"
     rc = run_scenario_cli(name, out, f"duration={MATRIX[name]}", *NETWORKS[net], seed=seed)
     capsys.readouterr()
     assert rc == 0
-    p = verify_run(out, "--expect-pspm", *strict(name))
-    assert p.returncode == 0, f"verify_run.py rejected {name} seed={seed} {net}:\n{p.stdout}\n{p.stderr}"
-    assert "checks pass" in p.stdout.strip().splitlines()[-1]
+    res, _ = checker(out, "--expect-pspm", *strict(name))
+    failed = [r for r in res if r["status"] == "FAIL"]
+    assert not failed, f"verify_run.py rejected {name} seed={seed} {net}: {failed}"
+    assert any(r["status"] == "pass" for r in res)
 
 
 @pytest.mark.parametrize("name", SHIPPED_ON)
