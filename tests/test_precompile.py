@@ -92,3 +92,29 @@ def test_a_bad_process_count_names_the_variable(monkeypatch, value):
     monkeypatch.setenv(precompile.ENV, value)
     with pytest.raises(ValueError, match=precompile.ENV):
         precompile.workers_for(3)
+
+
+def test_the_record_types_select_what_the_loop_compiles():
+    """Two 1-DOF point masses in teleoperation are ``ModelP`` (the pair path only), arms and
+    several axes ``Model``, haptic mode ``ModelH``; a logged run's accumulators ``AccOff`` (no row
+    folding), a folded run's ``Acc`` (``AccH`` in haptic mode)."""
+    import numpy as np
+
+    from pspm.sim import engine
+    from pspm.sim.model import Model, ModelH, ModelP, build
+    from pspm.sim.online import Acc, AccH, AccOff, accumulators
+
+    kinds = {name: type(build(resolve(name, [("duration", 0.2)]))[0])
+             for name in ("contact", "stabilize", "arm-2link", "contact-3dof", "haptic-push")}
+    assert kinds == {"contact": ModelP, "stabilize": ModelP, "arm-2link": Model, "contact-3dof": Model,
+                     "haptic-push": ModelH}
+    for name, folded in (("contact", Acc), ("haptic-push", AccH)):
+        md, ch, _ = build(resolve(name, [("duration", 0.2)]))
+        assert type(engine.loop_args(md, ch, _params(name, md))[7]) is AccOff      # as run_loop's
+        assert type(accumulators(md, np.zeros((2, 1), np.bool_), True, 2.5e-4)) is folded
+
+
+def _params(name, md):
+    from pspm.coupling import pspm as mod
+
+    return mod.params(resolve(name, [("duration", 0.2)]), md)
