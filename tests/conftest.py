@@ -43,7 +43,9 @@ PRECOMPILE_SCENARIOS = ("contact", "arm-2link", "haptic-push", "haptic-wall", "m
 
 
 def pytest_collection_finish(session):
-    if len(session.items) < PRECOMPILE_AT:
+    import numba
+
+    if len(session.items) < PRECOMPILE_AT or numba.config.DISABLE_JIT:    # (mutation runs: no compiler)
         return
     import time
 

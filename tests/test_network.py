@@ -1,10 +1,15 @@
 """The channel model and the receiver rule: schedules on known cases, a hand-computed delay
 trace, duplicates credited once, determinism from the seed."""
+import numba
 import numpy as np
 import pytest
 from conftest import simulate_scenario
 
 from pspm.network import ACCEPT, DUPLICATE, STALE, classify, make_schedule, read_trace
+
+#: the simulator's runs: its loop selects the method's hooks at compile time (numba's overloads), so
+#: they need the compiler (the core's mutation runs set NUMBA_DISABLE_JIT=1: tools/mutation/core.toml)
+needs_jit = pytest.mark.skipif(numba.config.DISABLE_JIT, reason="needs numba's compiler (NUMBA_DISABLE_JIT=1)")
 
 PERIOD, TS = 0.005, 0.001
 
@@ -51,6 +56,7 @@ def test_constant_delay_in_order():
     assert receive(s.seq) == [ACCEPT] * 200
 
 
+@needs_jit
 def test_constant_delay_sim_all_accepted_in_order():
     res = simulate_scenario("contact", "duration=2.0", 'network.delay.kind="constant"', "network.delay.min=0.05",
                             "network.delay.max=0.05")
@@ -73,6 +79,7 @@ def test_total_loss(duplicate):
     assert s.n_lost == (2 if duplicate else 1) * 200
 
 
+@needs_jit
 def test_total_loss_sim():
     res = simulate_scenario("contact", "duration=1.0", "network.loss=1.0")
     for net in res.network.values():
@@ -157,6 +164,7 @@ def test_trace_schedule_by_hand(trace_file):
     assert s.tick.tolist() == [5 * q + 4 for q in range(8)]
 
 
+@needs_jit
 def test_trace_sim_counts_by_hand(trace_file):
     # 1 s: packets 0..199 (sent 0 .. 995 ms), the last arrives at 980 + 18 = 998 ms <= 1000 ms
     res = simulate_scenario("contact", "duration=1.0", 'network.delay.kind="trace"',
@@ -170,6 +178,7 @@ def test_trace_sim_counts_by_hand(trace_file):
     assert np.allclose(res.events[1]["t"], np.array(want) * 1e-3, atol=1e-12)
 
 
+@needs_jit
 def test_trace_same_tick_superseded_counts_as_stale(tmp_path):
     # delays (6, 1) ms: packet 2m arrives at 10m + 6 ms, packet 2m + 1 at 10m + 5 + 1 -- the same
     # tick.  Both are newer than anything accepted before, but only the newer one's position can
@@ -184,6 +193,7 @@ def test_trace_same_tick_superseded_counts_as_stale(tmp_path):
     assert np.allclose(e["t"], (10 * np.arange(100) + 6) * 1e-3, atol=1e-12)
 
 
+@needs_jit
 def test_counts_partition_arrivals_no_same_tick(trace_file):
     res = simulate_scenario("contact", "duration=1.0", 'network.delay.kind="trace"',
                             f'network.delay.file="{trace_file}"', "network.duplicate=0.5", "network.loss=0.2")
@@ -201,6 +211,7 @@ def _shuffling_run(dup, *extra):
 CONST = ('network.delay.kind="constant"', "network.delay.min=0.2", "network.delay.max=0.2")
 
 
+@needs_jit
 def test_duplicates_counted_and_energy_credited_once():
     r0, r1 = _shuffling_run(0.0, *CONST), _shuffling_run(1.0, *CONST)
     for d in ("1->2", "2->1"):
@@ -224,6 +235,7 @@ def test_duplicates_counted_and_energy_credited_once():
 
 
 @pytest.mark.parametrize("seed", [1, 2])
+@needs_jit
 def test_duplicates_random_delays_never_credit_more_than_sent(seed):
     res = _shuffling_run(1.0, f"seed={seed}")
     assert res.events[0]["dEx"].sum() > 0.01                  # the master's overflow is shuffled
@@ -254,6 +266,7 @@ def test_iir_step_response_is_first_order(fc, T):
     assert np.all(np.abs(z) <= np.abs(y))           # never overshoots
 
 
+@needs_jit
 def test_iir_events_follow_the_filter_of_the_latest_packet():
     """With pspm.iir the slave's events are every network period and each y is the filter
     recursion on the newest master packet received by then (its position: the master's reading
