@@ -352,7 +352,8 @@ def test_lost_packets_equal_the_relays_drops(tmp_path):
     rel = json.loads((tmp_path / "relay.json").read_text())["stats"]
     d = net["1->2"]
     assert rel["1->2"]["duplicated"] > 0 and d["duplicates"] > 0
-    assert d["sent"] == summ[0]["metrics"]["packets_sent"] == rel["1->2"]["data"] > 300
+    # (a floor that packets flowed, not a rate: 2.5 s at 5 ms sends ~500, ~250 on a host at half speed)
+    assert d["sent"] == summ[0]["metrics"]["packets_sent"] == rel["1->2"]["data"] > 100
     assert d["lost"] == d["sent"] - d["arrived"] == rel["1->2"]["data_dropped"] == d["relay"]["dropped"] > 0, (d, rel)
     # what decode-ok counting would say is the same here (the replay window drops every copy)
     assert d["lost"] == d["sent"] - summ[1]["metrics"]["decode"]["ok"]
